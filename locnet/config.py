@@ -1,0 +1,42 @@
+"""LocNet configuration sections (representation, model, training)."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class RepresentationConfig(_Section):
+    """Ring histograms as in the paper (Sec. III-A) with the authors' front-end defaults."""
+
+    buckets: int = Field(80, description="b: histogram buckets per ring")
+    d_min: float = Field(0.01, description="lower edge of the consecutive-point 2D distance range, metres")
+    d_max: float = Field(0.41, description="upper edge (exclusive), metres; [1, 41) cm in 0.5 cm buckets")
+    z_min: float = Field(-3.0, description="points below this height (sensor frame, metres) are dropped")
+    rings: int = Field(64, description="N: rows of the image; scans with fewer rings are zero-padded")
+
+
+class ModelConfig(_Section):
+    """Siamese branch: conv 5x5x50 -> pool 2 -> conv 5x5x100 -> pool 2 -> FC -> fingerprint."""
+
+    fingerprint_dim: int = Field(20, description="d: fingerprint dimension")
+    conv1_channels: int = 50
+    conv2_channels: int = 100
+    hidden: int = Field(0, description="optional hidden FC width before the fingerprint (0: none)")
+
+
+class TrainConfig(_Section):
+    margin: float = Field(12.0, description="contrastive-loss margin m (12 for KITTI in the paper)")
+    positive_radius: float = Field(3.0, description="pairs closer than this (metres) are positives")
+    negative_radius: float = Field(20.0, description="pairs farther than this (metres) are negatives")
+    negatives_per_positive: float = Field(2.5, description="the paper's ~1:2.5 positive:negative ratio")
+    epochs: int = 12
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    weight_decay: float = 1e-5
+    validation_fraction: float = 0.1
+    seed: int = 0
+    threads: int = Field(2, description="torch CPU threads")

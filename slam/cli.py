@@ -1,0 +1,74 @@
+"""The ``locnet-slam`` command line: one typer app, one module per subcommand (``slam.commands``)."""
+
+from __future__ import annotations
+
+import typer
+
+from slam import __version__
+
+EPILOG = """
+Examples:
+
+  locnet-slam demo                                   # simulate, map, relocalize, report (built-in town)
+
+  locnet-slam simulate --route kitti00 --sensor hdl64 --session 1 --out logs/k00s1
+
+  locnet-slam info logs/k00s1
+
+  locnet-slam map logs/k00s0 --out maps/k00 --rerun save maps/k00.rrd
+
+  locnet-slam relocalize logs/k00s1 --map maps/k00 --out reloc/k00s1
+
+  locnet-slam dump-config > my.yaml && locnet-slam map LOG --out MAP --config my.yaml
+"""
+
+app = typer.Typer(
+    name="locnet-slam",
+    help="LiDAR SLAM and global localization with LocNet fingerprints: map a drive log, relocalize in it later.",
+    epilog=EPILOG,
+    rich_markup_mode="rich",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"locnet-slam {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
+) -> None:
+    """LiDAR SLAM and global localization with LocNet fingerprints."""
+
+
+def _register() -> None:
+    import importlib
+
+    for name in (
+        "info",
+        "dump_config",
+        "simulate",
+        "map",
+        "relocalize",
+        "train",
+        "fingerprint",
+        "evaluate",
+        "view",
+        "demo",
+        "bench",
+    ):
+        try:
+            module = importlib.import_module(f"slam.commands.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name != f"slam.commands.{name}":
+                raise
+            continue  # not built yet
+        app.command(name.replace("_", "-"), epilog=getattr(module, "EPILOG", None))(module.command)
+
+
+_register()

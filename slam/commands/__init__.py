@@ -1,0 +1,1 @@
+"""One module per CLI subcommand; ``slam.cli`` registers them. Each exposes ``command``."""

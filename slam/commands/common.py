@@ -1,0 +1,51 @@
+"""Options and helpers shared by the subcommands."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+
+from slam.config import PipelineConfig, load_config
+from slam.types import DataError
+
+console = Console(stderr=True)
+
+ConfigOption = typer.Option(None, "--config", "-c", help="YAML config (see `locnet-slam dump-config`).")
+FramesOption = typer.Option(None, "--frames", help="Frame selection A:B:STEP (Python slice, B exclusive).")
+RerunOption = typer.Option("off", "--rerun", help="off | spawn | save:PATH.rrd | connect:ADDR")
+SetOption = typer.Option(None, "--set", help="Override a config value, e.g. --set reloc.particles=500 (repeatable).")
+
+
+def parse_sets(sets: Optional[list[str]]) -> dict:
+    import yaml
+
+    out = {}
+    for item in sets or []:
+        if "=" not in item:
+            raise typer.BadParameter(f"--set expects section.key=value, got {item!r}")
+        key, value = item.split("=", 1)
+        out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
+def make_config(path: Optional[Path], sets: Optional[list[str]] = None) -> PipelineConfig:
+    try:
+        return load_config(path, parse_sets(sets))
+    except (FileNotFoundError, ValueError) as exc:
+        fail(str(exc))
+
+
+def fail(message: str, code: int = 2):
+    console.print(f"[bold red]error:[/] {message}")
+    raise typer.Exit(code)
+
+
+def run_guarded(fn, *args, **kwargs):
+    """Run a pipeline step; bad input becomes a one-line error instead of a traceback."""
+    try:
+        return fn(*args, **kwargs)
+    except (DataError, FileNotFoundError) as exc:
+        fail(str(exc))

@@ -1,0 +1,166 @@
+"""Pipeline configuration: one pydantic section per stage, loaded from and dumped to YAML.
+
+Derived defaults are filled in one place (``PipelineConfig.finalize``). Every run writes the config it
+used next to its results (``save_config``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field
+
+from locnet.config import ModelConfig, RepresentationConfig, TrainConfig
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class DataConfig(_Section):
+    min_points: int = Field(100, description="scans with fewer valid points are bad input")
+    on_bad_frame: Literal["error", "skip"] = Field("error", description="error: stop naming the frame; skip: log and go on")
+    min_range: float = Field(0.5, description="points closer than this to the sensor are dropped (metres)")
+    max_range: float = Field(100.0, description="points farther than this are dropped (metres)")
+
+
+class SimConfig(_Section):
+    route: str = Field("town", description="built-in route name, kittiXX, or a KITTI/TUM trajectory file")
+    sensor: Literal["hdl64", "vlp16", "os1-128"] = "hdl64"
+    session: int = Field(0, description="0: mapping drive; k > 0: a later drive with documented changes")
+    seed: int = 0
+    frame_spacing: float = Field(0.0, description="resample the route every this many metres (0: keep its poses)")
+    lateral_offset: float = Field(0.3, description="max lateral offset of the driving line in sessions k > 0 (m)")
+
+
+class OdometryConfig(_Section):
+    """KISS-ICP settings (their names); ``max_range``/``min_range`` come from ``data`` when unset."""
+
+    voxel_size: float | None = Field(None, description="KISS-ICP voxel size; None: max_range / 100")
+    max_points_per_voxel: int = 20
+    initial_threshold: float = 2.0
+    min_motion_th: float = 0.1
+    deskew: bool = Field(True, description="deskew when the log has per-point time")
+
+
+class KeyframeConfig(_Section):
+    distance: float = Field(2.0, description="new keyframe after this much travel (metres)")
+    rotation_deg: float = Field(15.0, description="... or this much rotation (degrees)")
+    submap_frames: int = Field(5, description="scans accumulated into each keyframe's local submap")
+    submap_voxel: float = Field(0.3, description="submap voxel size (metres)")
+
+
+class LoopConfig(_Section):
+    exclude_recent_distance: float = Field(
+        30.0, description="keyframes within this much travelled distance of the query are not candidates (m)"
+    )
+    top_k: int = 5
+    max_fingerprint_distance: float | None = Field(None, description="None: taken from the weights' calibration")
+
+
+class VerificationConfig(_Section):
+    yaw_steps: int = Field(36, description="coarse yaw search steps before ICP (LocNet is rotation invariant)")
+    icp_method: Literal["point_to_plane", "gicp"] = "point_to_plane"
+    max_correspondence: float = 1.0
+    min_fitness: float = Field(0.5, description="share of query points with a correspondence after ICP")
+    max_rmse: float = Field(0.3, description="inlier RMSE gate (metres)")
+    max_odometry_disagreement: float = Field(
+        0.1, description="loop translation may not disagree with drift-bounded odometry by more than this share of travel"
+    )
+
+
+class GraphConfig(_Section):
+    odometry_sigma_t: float = 0.05
+    odometry_sigma_r_deg: float = 0.5
+    loop_sigma_t: float = 0.2
+    loop_sigma_r_deg: float = 1.0
+    robust_kernel: Literal["cauchy", "huber", "none"] = "cauchy"
+    robust_k: float = 1.0
+    batch_optimizer: Literal["lm", "gnc"] = "lm"
+
+
+class MapConfig(_Section):
+    map_voxel: float = Field(0.5, description="voxel size of the global map cloud (metres)")
+    weights: Path | None = Field(None, description="LocNet weights; None: the shipped data/locnet_weights.pt")
+
+
+class RelocConfig(_Section):
+    particles: int = 2000
+    top_k: int = Field(3, description="fingerprint matches used as a mixture observation (1: the paper's single match)")
+    observation_sigma: float = Field(5.0, description="Gaussian of particle distance to the matched keyframe (m)")
+    motion_sigma_t: float = Field(0.2, description="odometry translation noise per frame (share of the step + 0.05 m)")
+    motion_sigma_yaw_deg: float = 1.0
+    converged_spread: float = Field(2.0, description="converged when the weighted position spread is below this (m)")
+    min_frames: int = Field(5, description="frames before convergence may be declared")
+    icp_max_correspondence: float = 1.0
+    track_min_fitness: float = Field(0.5, description="tracking ICP fitness below this counts as a failure")
+    track_max_jump: float = Field(1.0, description="ICP correction larger than this against odometry is a failure (m)")
+    failures_to_lost: int = Field(3, description="consecutive failures before falling back to global MCL")
+    seed: int = 0
+
+
+class VizConfig(_Section):
+    rerun: str = Field("off", description="off | spawn | save PATH.rrd | connect ADDR")
+    scan_every: int = Field(5, description="log every n-th scan cloud (trajectories are logged every frame)")
+
+
+class EvalConfig(_Section):
+    distances: list[float] = Field([2.0, 3.0, 5.0, 10.0], description="p: true match within p metres")
+    exclude_window_s: float = Field(30.0, description="pairs closer in time than this are not matched (s)")
+    seed: int = 0
+
+
+class PipelineConfig(_Section):
+    data: DataConfig = DataConfig()
+    sim: SimConfig = SimConfig()
+    odometry: OdometryConfig = OdometryConfig()
+    keyframes: KeyframeConfig = KeyframeConfig()
+    representation: RepresentationConfig = RepresentationConfig()
+    model: ModelConfig = ModelConfig()
+    train: TrainConfig = TrainConfig()
+    loops: LoopConfig = LoopConfig()
+    verification: VerificationConfig = VerificationConfig()
+    graph: GraphConfig = GraphConfig()
+    map: MapConfig = MapConfig()
+    reloc: RelocConfig = RelocConfig()
+    viz: VizConfig = VizConfig()
+    eval: EvalConfig = EvalConfig()
+
+    def finalize(self) -> "PipelineConfig":
+        """Fill derived defaults in one place."""
+        if self.odometry.voxel_size is None:
+            self.odometry.voxel_size = self.data.max_range / 100.0
+        return self
+
+
+def load_config(path: Path | None = None, overrides: dict | None = None) -> PipelineConfig:
+    """Load YAML (missing sections keep defaults), apply dotted overrides like {"reloc.particles": 500}."""
+    raw: dict = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"config file not found: {path}")
+        raw = yaml.safe_load(path.read_text()) or {}
+        if not isinstance(raw, dict):
+            raise ValueError(f"{path}: expected a mapping of sections, got {type(raw).__name__}")
+    for dotted, value in (overrides or {}).items():
+        node = raw
+        *parents, leaf = dotted.split(".")
+        for key in parents:
+            node = node.setdefault(key, {})
+        node[leaf] = value
+    return PipelineConfig.model_validate(raw).finalize()
+
+
+def dump_config(config: PipelineConfig) -> str:
+    return yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)
+
+
+def save_config(config: PipelineConfig, folder: Path) -> Path:
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    out = folder / "config.yaml"
+    out.write_text(dump_config(config))
+    return out
