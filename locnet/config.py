@@ -33,6 +33,7 @@ class TrainConfig(_Section):
     positive_radius: float = Field(3.0, description="pairs closer than this (metres) are positives")
     negative_radius: float = Field(20.0, description="pairs farther than this (metres) are negatives")
     negatives_per_positive: float = Field(2.5, description="the paper's ~1:2.5 positive:negative ratio")
+    max_positives: int = Field(11000, description="positive pairs kept at most (the paper: 11000)")
     epochs: int = 12
     batch_size: int = 256
     learning_rate: float = 1e-3

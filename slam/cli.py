@@ -72,3 +72,5 @@ def _register() -> None:
 
 
 _register()
+if __name__ == "__main__":
+    app()

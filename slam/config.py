@@ -24,6 +24,8 @@ class DataConfig(_Section):
     on_bad_frame: Literal["error", "skip"] = Field("error", description="error: stop naming the frame; skip: log and go on")
     min_range: float = Field(0.5, description="points closer than this to the sensor are dropped (metres)")
     max_range: float = Field(100.0, description="points farther than this are dropped (metres)")
+    topic: str | None = Field(None, description="ROS bags: the PointCloud2 topic (None: the only one in the bag)")
+    frame_period: float = Field(0.1, description="seconds between frames when the log has no timestamps")
 
 
 class SimConfig(_Section):
@@ -49,7 +51,8 @@ class KeyframeConfig(_Section):
     distance: float = Field(2.0, description="new keyframe after this much travel (metres)")
     rotation_deg: float = Field(15.0, description="... or this much rotation (degrees)")
     submap_frames: int = Field(5, description="scans accumulated into each keyframe's local submap")
-    submap_voxel: float = Field(0.3, description="submap voxel size (metres)")
+    submap_voxel: float = Field(0.5, description="submap voxel size (metres)")
+    submap_max_range: float = Field(50.0, description="scan points farther than this stay out of submaps (metres)")
 
 
 class LoopConfig(_Section):
@@ -62,13 +65,20 @@ class LoopConfig(_Section):
 
 class VerificationConfig(_Section):
     yaw_steps: int = Field(36, description="coarse yaw search steps before ICP (LocNet is rotation invariant)")
+    yaw_hypotheses: int = Field(2, description="best coarse yaws refined by ICP")
+    coarse_samples: int = Field(2000, description="query points scored per coarse yaw")
+    coarse_radius: float = Field(2.0, description="neighbour radius of the coarse yaw score and the first ICP pass (m)")
     icp_method: Literal["point_to_plane", "gicp"] = "point_to_plane"
-    max_correspondence: float = 1.0
+    icp_iterations: int = 20
+    max_correspondence: float = Field(0.5, description="correspondence radius of the final ICP pass and of fitness (m)")
+    normal_radius: float = Field(1.5, description="neighbourhood radius of the submap normals (m)")
     min_fitness: float = Field(0.5, description="share of query points with a correspondence after ICP")
     max_rmse: float = Field(0.3, description="inlier RMSE gate (metres)")
     max_odometry_disagreement: float = Field(
-        0.1, description="loop translation may not disagree with drift-bounded odometry by more than this share of travel"
+        0.05, description="loop translation may not disagree with drift-bounded odometry by more than this share of travel"
     )
+    odometry_slack: float = Field(2.0, description="... plus this much (metres)")
+    max_loop_offset: float = Field(10.0, description="a loop's registered offset between the two keyframes may not exceed this (m)")
 
 
 class GraphConfig(_Section):
@@ -77,24 +87,46 @@ class GraphConfig(_Section):
     loop_sigma_t: float = 0.2
     loop_sigma_r_deg: float = 1.0
     robust_kernel: Literal["cauchy", "huber", "none"] = "cauchy"
-    robust_k: float = 1.0
-    batch_optimizer: Literal["lm", "gnc"] = "lm"
+    robust_k: float = Field(
+        15.0, description="loop residual (in loop sigmas) where the robust kernel / GNC stops trusting a loop"
+    )
+    batch_optimizer: Literal["lm", "gnc"] = Field("lm", description="final batch optimizer: lm (robust kernel) or gnc")
 
 
 class MapConfig(_Section):
     map_voxel: float = Field(0.5, description="voxel size of the global map cloud (metres)")
+    fingerprint_method: str = Field("locnet", description="locnet | fast-histogram | scan-context | spin-image | esf")
     weights: Path | None = Field(None, description="LocNet weights; None: the shipped data/locnet_weights.pt")
 
 
 class RelocConfig(_Section):
     particles: int = 2000
     top_k: int = Field(3, description="fingerprint matches used as a mixture observation (1: the paper's single match)")
-    observation_sigma: float = Field(5.0, description="Gaussian of particle distance to the matched keyframe (m)")
-    motion_sigma_t: float = Field(0.2, description="odometry translation noise per frame (share of the step + 0.05 m)")
+    observation_sigma: float = Field(3.0, description="Gaussian of particle distance to the matched keyframe (m)")
+    motion_sigma_t: float = Field(0.1, description="odometry translation noise per frame (share of the step + 0.05 m)")
     motion_sigma_yaw_deg: float = 1.0
+    initial_sigma: float = Field(3.0, description="global spread: position noise around the keyframes (m)")
+    outlier_likelihood: float = Field(0.05, description="likelihood floor, so one wrong match cannot wipe out the truth")
+    resample_ess: float = Field(0.5, description="resample when the effective sample size drops below this share")
+    injection_share: float = Field(
+        0.25, description="an inconsistent observation redraws this share of particles around the matches, uniform yaw"
+    )
+    min_consistency: float = Field(
+        0.02, description="observations whose mean particle likelihood is below this are inconsistent (kidnapping)"
+    )
+    max_fingerprint_distance: float | None = Field(
+        None, description="matches farther than this are not observations; None: gate_factor x the map's own range"
+    )
+    fingerprint_gate_factor: float = Field(
+        2.0, description="plausible match distance: this times the 95th percentile of the map's neighbour distances"
+    )
     converged_spread: float = Field(2.0, description="converged when the weighted position spread is below this (m)")
+    converged_yaw_spread_deg: float = Field(10.0, description="... and the circular yaw spread below this (deg)")
     min_frames: int = Field(5, description="frames before convergence may be declared")
+    icp_voxel: float = Field(0.5, description="scan voxel size before ICP against the map (m)")
     icp_max_correspondence: float = 1.0
+    icp_max_rmse: float = Field(0.4, description="ICP inlier RMSE gate (m)")
+    local_map_radius: float = Field(60.0, description="tracking ICP uses the map cloud within this radius (m)")
     track_min_fitness: float = Field(0.5, description="tracking ICP fitness below this counts as a failure")
     track_max_jump: float = Field(1.0, description="ICP correction larger than this against odometry is a failure (m)")
     failures_to_lost: int = Field(3, description="consecutive failures before falling back to global MCL")
@@ -102,14 +134,25 @@ class RelocConfig(_Section):
 
 
 class VizConfig(_Section):
-    rerun: str = Field("off", description="off | spawn | save PATH.rrd | connect ADDR")
-    scan_every: int = Field(5, description="log every n-th scan cloud (trajectories are logged every frame)")
+    rerun: str = Field("off", description="off | spawn | save:PATH.rrd | PATH.rrd | connect[:ADDR]")
+    scan_every: int = Field(5, ge=1, description="log every n-th scan cloud (trajectories are logged every frame)")
+    max_scan_points: int = Field(20000, ge=1, description="scans are strided down to at most this many points")
+    map_voxel: float = Field(1.0, gt=0, description="map clouds are voxel-downsampled to this size before logging (m)")
+    max_map_points: int = Field(300000, ge=1, description="... then strided down to at most this many points")
+    max_trajectory_vertices: int = Field(1000, ge=2, description="trajectory strips are strided down to this many vertices")
+    max_particles: int = Field(2000, ge=1, description="particles logged per frame (the heaviest ones)")
+    heading_arrows: int = Field(100, ge=0, description="yaw arrows drawn for this many of the heaviest particles")
 
 
 class EvalConfig(_Section):
     distances: list[float] = Field([2.0, 3.0, 5.0, 10.0], description="p: true match within p metres")
     exclude_window_s: float = Field(30.0, description="pairs closer in time than this are not matched (s)")
-    seed: int = 0
+    seed: int = Field(0, description="world seed of the simulated evaluation drives (training uses other seeds)")
+    sequences: list[str] = Field(["00", "02", "05", "06", "08"], description="KITTI trajectories evaluated (Tables I, II)")
+    frame_step: int = Field(5, description="evaluate every n-th scan of each trajectory (keeps the run feasible)")
+    methods: list[str] = Field(["locnet", "fast-histogram", "scan-context", "spin-image", "esf"])
+    cross_session_sensor: str = Field("vlp16", description="sensor of the YQ21-like map (session 0) / query (session 1) setting")
+    localization_p: float = Field(3.0, description="a localization is successful when the nearest map scan is within this (m)")
 
 
 class PipelineConfig(_Section):

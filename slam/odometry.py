@@ -30,13 +30,15 @@ class Odometry:
         self.data_config = data
         self._icp: KissICP | None = None
         self.poses: list[np.ndarray] = []
+        self.last_scan: np.ndarray = np.zeros((0, 3))
 
     def register_frame(self, frame: Frame) -> np.ndarray:
         if self._icp is None:  # deskew only when the log carries per-point time
             self._icp = KissICP(kiss_config(self.odometry_config, self.data_config, frame.times is not None))
         # KISS-ICP's deskew wants per-point stamps; it normalises them to the scan itself.
         stamps = frame.times if (frame.times is not None and self._icp.config.data.deskew) else np.array([])
-        self._icp.register_frame(frame.points, stamps)
+        # KISS-ICP hands back the deskewed, range-cropped scan: submaps are built from it.
+        self.last_scan, _ = self._icp.register_frame(frame.points, stamps)
         pose = self._icp.last_pose.copy()
         self.poses.append(pose)
         return pose

@@ -53,11 +53,11 @@ class FrameRange:
         return cls(*values)
 
     def indices(self, length: int) -> np.ndarray:
+        if self.start is not None and self.start >= length:
+            raise ValueError(f"--frames starts at {self.start} but the log has only {length} frames")
         idx = np.arange(length)[slice(self.start, self.stop, self.step)]
         if len(idx) == 0:
             raise ValueError(f"--frames {self} selects no frame of a log with {length} frames")
-        if self.start is not None and self.start >= length:
-            raise ValueError(f"--frames starts at {self.start} but the log has only {length} frames")
         return idx
 
     def __str__(self) -> str:

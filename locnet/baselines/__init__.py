@@ -1,0 +1,1 @@
+"""Handcrafted global descriptors the paper compares LocNet with (Sec. IV-B), plus Scan Context."""

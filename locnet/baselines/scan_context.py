@@ -1,0 +1,66 @@
+"""Scan Context (Kim and Kim 2018): a rings x sectors polar grid of the maximum point height.
+
+The ring key (mean of each ring, rotation invariant) indexes a kd-tree; the full comparison is the
+column-shifted distance: 1 - the best, over all sector shifts, mean cosine similarity of the columns that are
+non-empty in both descriptors. ``pair_distances`` evaluates it for many pairs at once with FFT
+cross-correlations over the sector axis (exact, not an approximation).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+RINGS = 20
+SECTORS = 60
+MAX_RANGE = 80.0  # metres
+HEIGHT_OFFSET = 2.0  # metres added to z so ground points (sensor ~1.73 m up) count as non-empty cells
+
+
+def scan_context(points: np.ndarray, rings: int = RINGS, sectors: int = SECTORS) -> np.ndarray:
+    """(rings, sectors) float32 max height (0: empty cell)."""
+    points = np.asarray(points, dtype=np.float64)
+    radius = np.hypot(points[:, 0], points[:, 1])
+    inside = radius < MAX_RANGE
+    ring = (radius[inside] / MAX_RANGE * rings).astype(np.int64)
+    azimuth = np.mod(np.arctan2(points[inside, 1], points[inside, 0]), 2 * np.pi)
+    sector = np.minimum((azimuth / (2 * np.pi) * sectors).astype(np.int64), sectors - 1)
+    height = np.maximum(points[inside, 2] + HEIGHT_OFFSET, 0.0)
+    grid = np.zeros(rings * sectors)
+    np.maximum.at(grid, ring * sectors + sector, height)
+    return grid.reshape(rings, sectors).astype(np.float32)
+
+
+def ring_key(descriptor: np.ndarray) -> np.ndarray:
+    return np.asarray(descriptor).mean(axis=-1).astype(np.float32)
+
+
+def pair_distances(descriptors: np.ndarray, i: np.ndarray, j: np.ndarray, chunk: int = 20000) -> np.ndarray:
+    """Column-shift Scan Context distance for the pairs (i, j) of (n, rings, sectors) descriptors."""
+    descriptors = np.asarray(descriptors, dtype=np.float64)
+    sectors = descriptors.shape[-1]
+    norms = np.linalg.norm(descriptors, axis=1, keepdims=True)  # per column
+    unit = np.divide(descriptors, norms, out=np.zeros_like(descriptors), where=norms > 0)
+    spectrum = np.fft.rfft(unit, axis=-1)
+    occupied = np.fft.rfft((norms[:, 0] > 0).astype(np.float64), axis=-1)
+    out = np.empty(len(i), dtype=np.float32)
+    for s in range(0, len(i), chunk):
+        a, b = i[s : s + chunk], j[s : s + chunk]
+        # correlation[k, shift] = sum over columns c of <unit_a[:, c], unit_b[:, c + shift]>
+        similarity = np.fft.irfft((np.conj(spectrum[a]) * spectrum[b]).sum(axis=1), n=sectors, axis=-1)
+        both = np.fft.irfft(np.conj(occupied[a]) * occupied[b], n=sectors, axis=-1)
+        mean_cos = similarity / np.maximum(np.rint(both), 1.0)
+        out[s : s + chunk] = 1.0 - mean_cos.max(axis=1)
+    return out
+
+
+def distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Column-shift distance of two descriptors (direct loop over shifts; the reference for ``pair_distances``)."""
+    best = -np.inf
+    for shift in range(a.shape[1]):
+        rolled = np.roll(b, -shift, axis=1)
+        na, nb = np.linalg.norm(a, axis=0), np.linalg.norm(rolled, axis=0)
+        both = (na > 0) & (nb > 0)
+        if both.any():
+            cos = (a[:, both] * rolled[:, both]).sum(axis=0) / (na[both] * nb[both])
+            best = max(best, cos.mean())
+    return 1.0 - best if np.isfinite(best) else 1.0

@@ -1,0 +1,100 @@
+"""Representation caches of drive logs with ground truth, gathered into a training set.
+
+A cache (.npz) holds one log's N x b images, ground-truth positions, stamps and the name of its world (logs of
+the same world share the ground-truth frame, e.g. sessions 0 and 1 of one route), so training never re-reads
+or re-simulates scans.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from locnet.config import RepresentationConfig
+from locnet.representation import frame_representation
+from slam.datasets.base import DriveLog
+from slam.types import DataError
+
+DEFAULT_CACHE = Path(os.environ.get("LOCNET_SLAM_CACHE", Path.home() / ".cache" / "locnet-slam"))
+
+
+def world_frame(log: DriveLog) -> tuple[str, np.ndarray]:
+    """The world a log's ground truth lives in and the world pose of its first scan.
+
+    Simulated logs carry ``sim.json`` (route, seed, world_T_origin) at their root: logs of one route and seed
+    share a world, so their scans become pairs across sessions. Other logs are a world of their own.
+    """
+    path = Path(log.path).resolve()
+    for folder in (path, *path.parents[:2]):
+        meta = folder / "sim.json"
+        if meta.is_file():
+            info = json.loads(meta.read_text())
+            return f"{info['route']}|seed={info['seed']}", np.asarray(info["world_T_origin"], dtype=float)
+    return str(path), np.eye(4)
+
+
+def cache_path(log: DriveLog, indices: np.ndarray, config: RepresentationConfig, cache_dir: Path) -> Path:
+    """Cache file keyed by the log's path and modification time, the frame selection and the representation."""
+    path = Path(log.path).resolve()
+    key = json.dumps([str(path), path.stat().st_mtime_ns, indices.tolist(), config.model_dump()])
+    return Path(cache_dir) / "representations" / f"{path.name}-{hashlib.sha1(key.encode()).hexdigest()[:16]}.npz"
+
+
+def cache_representations(
+    log: DriveLog,
+    config: RepresentationConfig,
+    cache_dir: Path = DEFAULT_CACHE,
+    indices: np.ndarray | None = None,
+    on_frame: Callable[[], None] | None = None,
+) -> Path:
+    """Compute (or find) the cache of ``log``'s frames at ``indices``; returns the .npz path."""
+    if log.gt_poses is None:
+        raise DataError(f"{log.path}: training needs ground-truth poses, this log has none")
+    indices = np.arange(len(log)) if indices is None else np.asarray(indices)
+    out = cache_path(log, indices, config, cache_dir)
+    if out.is_file():
+        return out
+    images = np.empty((len(indices), config.rings, config.buckets), dtype=np.float32)
+    stamps = np.empty(len(indices))
+    for row, index in enumerate(indices):
+        frame = log[int(index)]
+        images[row] = frame_representation(frame, config)
+        stamps[row] = frame.stamp
+        if on_frame:
+            on_frame()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    world, world_T_origin = world_frame(log)
+    positions = (world_T_origin @ log.gt_poses[indices])[:, :3, 3]
+    partial = out.with_name(out.stem + ".partial.npz")  # a crash never leaves a truncated cache behind
+    np.savez_compressed(partial, images=images, positions=positions, stamps=stamps, world=world, source=str(log.path))
+    partial.rename(out)
+    return out
+
+
+@dataclass
+class TrainingSet:
+    images: np.ndarray  # (n, N, b) float32
+    positions: np.ndarray  # (n, 3)
+    stamps: np.ndarray  # (n,)
+    worlds: np.ndarray  # (n,) world name per scan
+    logs: np.ndarray  # (n,) index of the cache each scan came from
+
+    @classmethod
+    def load(cls, caches: list[Path]) -> "TrainingSet":
+        parts = [np.load(path) for path in caches]
+        return cls(
+            images=np.concatenate([p["images"] for p in parts]),
+            positions=np.concatenate([p["positions"] for p in parts]),
+            stamps=np.concatenate([p["stamps"] for p in parts]),
+            worlds=np.concatenate([np.full(len(p["stamps"]), str(p["world"])) for p in parts]),
+            logs=np.concatenate([np.full(len(p["stamps"]), k) for k, p in enumerate(parts)]),
+        )
+
+    def __len__(self) -> int:
+        return len(self.stamps)
+

@@ -1,0 +1,63 @@
+"""The rotation-invariant ring-histogram image of Sec. III-A.
+
+Per ring, the 2D (x, y) distances between azimuth-consecutive points are binned into ``b`` buckets over
+[d_min, d_max) and normalised by the ring's point count; rings are stacked top (ring 0) to bottom into an
+N x b float32 image. The ring is closed (its first point pairs with its last), so every point contributes one
+distance and the histogram does not depend on where the azimuth sort starts: a yaw rotation of the scan
+leaves the image unchanged up to the per-point azimuth jitter of the sensor.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from locnet.config import RepresentationConfig
+from slam.types import DataError, Frame
+
+
+def ring_histograms(points: np.ndarray, ring: np.ndarray, config: RepresentationConfig | None = None) -> np.ndarray:
+    """(N, b) float32 image of a scan given its points (M, 3) and ring ids (M,)."""
+    config = config or RepresentationConfig()
+    points = np.asarray(points)
+    ring = np.asarray(ring)
+    if points.ndim != 2 or points.shape[1] < 3 or ring.shape != (points.shape[0],):
+        raise DataError(f"ring histograms need points (M, 3) and ring (M,), got {points.shape} and {ring.shape}")
+    n_rings, buckets = config.rings, config.buckets
+    keep = (points[:, 2] >= config.z_min) & (ring >= 0) & (ring < n_rings)
+    # Dropped points go to an extra discard ring instead of being gathered out (a gather costs more than the rest).
+    r = np.where(keep, ring, n_rings).astype(np.int64)
+    # float32 halves the memory traffic; its resolution at 100 m (~8 um) is far below the 5 mm buckets
+    x, y = points[:, 0].astype(np.float32), points[:, 1].astype(np.float32)
+
+    # Sort by (ring, azimuth) with one argsort of a combined key (azimuth spans < 8 rad, so rings never
+    # interleave). Loaders deliver points in scan order (rings in turn, azimuth monotonic within each), and the
+    # stable sort (timsort) exploits those runs: ~10x cheaper than on shuffled points.
+    order = np.argsort(r * np.float32(8.0) + np.arctan2(y, x), kind="stable")
+    x, y, r = x[order], y[order], r[order]
+
+    ring_size = np.bincount(r, minlength=n_rings + 1)
+    ends = np.cumsum(ring_size)
+    occupied = ring_size > 0
+    starts, lasts = (ends - ring_size)[occupied], ends[occupied] - 1
+    dx, dy = np.empty_like(x), np.empty_like(y)
+    dx[1:], dy[1:] = x[1:] - x[:-1], y[1:] - y[:-1]
+    dx[starts], dy[starts] = x[starts] - x[lasts], y[starts] - y[lasts]  # close each ring: first pairs with last
+    distance = np.sqrt(dx * dx + dy * dy)  # np.hypot is several times slower
+
+    # Out-of-range distances go to two overflow columns (dropped below) instead of a boolean mask.
+    bucket = np.floor((distance - config.d_min) * (buckets / (config.d_max - config.d_min)))
+    bucket = np.clip(bucket, -1, buckets).astype(np.int64) + 1
+    counts = np.bincount(r * (buckets + 2) + bucket, minlength=(n_rings + 1) * (buckets + 2))
+    counts = counts.reshape(n_rings + 1, buckets + 2)[:n_rings, 1:-1]
+    image = counts / np.maximum(ring_size[:n_rings], 1)[:, None]
+    return image.astype(np.float32)
+
+
+def frame_representation(frame: Frame, config: RepresentationConfig | None = None) -> np.ndarray:
+    """The image of one frame; the frame must carry ring ids (every loader fills them)."""
+    if frame.ring is None:
+        raise DataError(f"{frame.source or 'frame'}: no ring ids; LocNet needs the ring of every point")
+    try:
+        return ring_histograms(frame.points, frame.ring, config)
+    except DataError as exc:
+        raise DataError(f"{frame.source or 'frame'}: {exc}") from None

@@ -1,0 +1,64 @@
+"""``locnet-slam fingerprint``: one fingerprint row per scan of a drive log, as .npy."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from slam.commands.common import ConfigOption, FramesOption, SetOption, console, fail, make_config, run_guarded
+from slam.config import save_config
+
+EPILOG = """
+Examples:
+
+  locnet-slam fingerprint logs/k00s0 --out k00.npy
+
+  locnet-slam fingerprint logs/k00s0 --out k00_sc.npy --method scan-context --frames 0:1000:2
+"""
+
+
+def command(
+    data: Path = typer.Argument(..., help="Drive log (any format the loaders read)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output .npy, (scans, d) float32."),
+    method: str = typer.Option("locnet", "--method", help="locnet | fast-histogram | scan-context | spin-image | esf"),
+    frames: Optional[str] = FramesOption,
+    weights: Optional[Path] = typer.Option(None, "--weights", help="LocNet weights (default: the shipped data/locnet_weights.pt)."),
+    config_path: Optional[Path] = ConfigOption,
+    sets: Optional[list[str]] = SetOption,
+) -> None:
+    """Compute a global fingerprint of every selected scan (LocNet or a handcrafted baseline)."""
+    from locnet.inference import load_fingerprinter
+    from slam.datasets.base import FrameRange
+    from slam.datasets.registry import open_drive_log
+
+    config = make_config(config_path, sets)
+    try:
+        fingerprinter = run_guarded(load_fingerprinter, method, weights, config)
+        log = run_guarded(open_drive_log, data, config.data)
+        indices = FrameRange.parse(frames).indices(len(log))
+    except ValueError as exc:
+        fail(str(exc))
+    rows = np.empty((len(indices), fingerprinter.dim), dtype=np.float32)
+    started = time.perf_counter()
+    with Progress(TextColumn(f"fingerprints ({method})"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                  console=console) as bar:  # fmt: skip
+        task = bar.add_task("scans", total=len(indices))
+        for row, index in enumerate(indices):
+            rows[row] = run_guarded(lambda: fingerprinter(log[int(index)]))
+            bar.advance(task)
+    elapsed = time.perf_counter() - started
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(out.stem + ".partial.npy")
+    np.save(partial, rows)
+    partial.replace(out)
+    save_config(config, out.parent)
+    table = Table("method", "scans", "dim", "ms / scan", "weights sha256", title=f"fingerprints -> {out}")
+    table.add_row(method, str(len(rows)), str(fingerprinter.dim), f"{1e3 * elapsed / len(rows):.1f}",
+                  (fingerprinter.weights_sha256 or "-")[:12])  # fmt: skip
+    console.print(table)

@@ -1,0 +1,95 @@
+"""``locnet-slam map DATA --out MAP``: odometry, LocNet loop closures, pose graph -> a prior map folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from slam.commands.common import ConfigOption, FramesOption, RerunOption, SetOption, console, fail, make_config, run_guarded
+
+EPILOG = """
+Examples:
+
+  locnet-slam map logs/k00s0 --out maps/k00
+
+  locnet-slam map logs/k00s0 --out maps/k00 --frames 0:1000 --rerun save:maps/k00.rrd --overwrite
+
+  locnet-slam map logs/town_s0 --out maps/town --method fast-histogram --set loops.top_k=3
+"""
+
+
+def summary_table(result, out: Path) -> Table:
+    table = Table(title=f"mapping -> {out}", show_header=False)
+    table.add_row("frames", f"{result.frames}" + (f" ({len(result.skipped_frames)} skipped)" if result.skipped_frames else ""))
+    table.add_row("keyframes", str(len(result.keyframes)))
+    table.add_row("loops proposed / accepted", f"{result.loops_proposed} / {result.loops_accepted}")
+    metrics = result.metrics
+    if metrics:
+        table.add_row("ATE RMSE (SLAM / odometry)", f"{metrics['ate_m']:.3f} m / {metrics['ate_odometry_m']:.3f} m")
+        if "drift_slam_percent" in metrics:
+            table.add_row(
+                "KITTI drift (SLAM / odometry)",
+                f"{metrics['drift_slam_percent']:.2f} % / {metrics['drift_odometry_percent']:.2f} %",
+            )
+    else:
+        table.add_row("ATE", "no ground truth in this log")
+    table.add_row("rate", f"{result.hz:.1f} Hz ({result.seconds:.1f} s)")
+    slowest = sorted(result.timings.items(), key=lambda kv: -kv[1])[:4]
+    table.add_row("time by stage", ", ".join(f"{name} {seconds:.1f} s" for name, seconds in slowest))
+    return table
+
+
+def command(
+    data: Path = typer.Argument(..., help="The mapping drive log (KITTI sequence, folder of scans, bag)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Prior map folder to write (created atomically)."),
+    frames: Optional[str] = FramesOption,
+    config: Optional[Path] = ConfigOption,
+    sets: Optional[list[str]] = SetOption,
+    weights: Optional[Path] = typer.Option(None, "--weights", "-w", help="LocNet weights (default: the shipped ones)."),
+    method: Optional[str] = typer.Option(None, "--method", help="Fingerprints: locnet | fast-histogram | scan-context | spin-image | esf."),
+    rerun: str = RerunOption,
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing prior map at --out."),
+) -> None:
+    """Build a prior map: KISS-ICP odometry, keyframes, LocNet loop candidates, ICP verification, GTSAM graph."""
+    from locnet.inference import load_fingerprinter
+    from slam.datasets import open_drive_log
+    from slam.datasets.base import FrameRange, SubsetLog
+    from slam.map_io import MapError, check_target
+    from slam.mapping import MappingPipeline
+    from slam.viz import make_visualizer
+
+    cfg = make_config(config, sets)
+    if weights is not None:
+        cfg.map.weights = weights
+    if method is not None:
+        cfg.map.fingerprint_method = method
+    try:
+        check_target(out, overwrite)  # refuse before hours of work, not after
+    except MapError as exc:
+        fail(str(exc))
+    try:
+        fingerprinter = load_fingerprinter(cfg.map.fingerprint_method, cfg.map.weights, cfg)
+    except (FileNotFoundError, ValueError) as exc:
+        fail(f"cannot load the {cfg.map.fingerprint_method} fingerprinter: {exc}")
+    log = run_guarded(open_drive_log, data, cfg.data)
+    selection = FrameRange.parse(frames) if frames else FrameRange()
+    if frames:
+        try:
+            log = SubsetLog(log, selection.indices(len(log)))
+        except ValueError as exc:
+            fail(str(exc))
+    visualizer = make_visualizer(rerun if rerun != "off" else cfg.viz.rerun, app_id="locnet-slam map", config=cfg.viz)
+    with Progress(TextColumn("mapping"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=console) as bar:
+        task = bar.add_task("frames", total=len(log))
+        pipeline = MappingPipeline(
+            log, cfg, fingerprinter, visualizer, out=out, overwrite=overwrite,
+            creation={"frame_range": str(selection), "command": "locnet-slam map"},
+            on_frame=lambda index: bar.advance(task),
+        )  # fmt: skip
+        result = run_guarded(pipeline.run)
+    visualizer.close()
+    console.print(summary_table(result, out))

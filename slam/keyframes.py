@@ -1,0 +1,49 @@
+"""Keyframe selection and local submaps.
+
+A new keyframe starts after ``distance`` metres or ``rotation_deg`` degrees of motion since the last one.
+Its submap is the last ``submap_frames`` deskewed scans (cropped to ``submap_max_range``), each placed by
+odometry in the keyframe's own frame and voxelized together with open3d. Only those few scans are kept,
+each already voxelized, so memory grows with the number of keyframes, never with raw scans.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import open3d as o3d
+
+from slam.config import KeyframeConfig
+from slam.types import inv, pose_error, transform_points
+
+
+def voxelize(points: np.ndarray, voxel: float) -> np.ndarray:
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    return np.asarray(cloud.voxel_down_sample(voxel).points)
+
+
+class KeyframeSelector:
+    """Decides when a keyframe starts and builds its submap from the recent scans."""
+
+    def __init__(self, config: KeyframeConfig):
+        self.config = config
+        self._recent: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=config.submap_frames)  # (pose, points)
+        self._last_keyframe_pose: np.ndarray | None = None
+
+    def add_scan(self, pose: np.ndarray, points: np.ndarray) -> None:
+        """Remember a deskewed scan (sensor frame) at its odometry pose for the next submaps."""
+        near = np.linalg.norm(points, axis=1) <= self.config.submap_max_range
+        self._recent.append((pose.copy(), voxelize(points[near], self.config.submap_voxel).astype(np.float32)))
+
+    def is_keyframe(self, pose: np.ndarray) -> bool:
+        if self._last_keyframe_pose is None:
+            return True
+        translation, rotation = pose_error(self._last_keyframe_pose, pose)
+        return translation >= self.config.distance or np.degrees(rotation) >= self.config.rotation_deg
+
+    def take_keyframe(self, pose: np.ndarray) -> np.ndarray:
+        """Mark ``pose`` as the latest keyframe; returns its submap (M, 3) float32 in its own frame."""
+        self._last_keyframe_pose = pose.copy()
+        keyframe_T_world = inv(pose)
+        parts = [transform_points(keyframe_T_world @ scan_pose, points) for scan_pose, points in self._recent]
+        return voxelize(np.concatenate(parts), self.config.submap_voxel).astype(np.float32)

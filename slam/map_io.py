@@ -1,0 +1,358 @@
+"""The versioned prior map: a folder written atomically, read back with checks.
+
+Layout (``MAP_FORMAT_VERSION`` 1), every file listed with its sha256 in ``manifest.json``:
+
+- ``manifest.json``   format version, config, fingerprint method and weights sha256, units "m",
+                      frames "world_T_lidar", creation info, file checksums (written last)
+- ``graph.g2o``       the optimized pose graph (keyframe nodes, odometry and loop edges)
+- ``keyframes.npz``   ids (K,), poses (K,4,4) optimized world_T_lidar, stamps (K,), frames (K,) input frame indices
+- ``fingerprints.npy``  (K, d) float32, row i belongs to keyframe i
+- ``submaps/points.npy`` (M, 3) float32, every keyframe's local cloud in its own frame, concatenated;
+  ``submaps/offsets.npy`` (K+1,) int64: keyframe i owns rows offsets[i]:offsets[i+1]
+- ``map.ply``         voxelized global cloud (open3d)
+- ``poses_kitti.txt``, ``poses_tum.txt``  one optimized pose per input frame
+- ``loops.csv``, ``loops_rejected.csv``   verified loop closures (accepted / rejected)
+- ``config.yaml``     the full pipeline config of the run
+
+The folder is built under a temporary name in the same parent and renamed into place only when
+complete, so an interrupted run never leaves a half map that looks whole, and an existing map at the
+same path stays intact until its replacement is complete.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+import shutil
+import socket
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol, Sequence
+
+import numpy as np
+import open3d as o3d
+
+from slam import __version__
+from slam.config import PipelineConfig, save_config
+from slam.trajectory_io import read_kitti_poses, write_trajectory
+from slam.types import DataError, Keyframe, LoopClosure, inv, transform_points, yaw_of
+
+MAP_FORMAT_VERSION = 1
+MAP_FORMAT_NAME = "locnet-slam-prior-map"
+MANIFEST = "manifest.json"
+LOOP_FIELDS = [
+    "query_frame", "match_frame", "query_keyframe", "match_keyframe",
+    "fingerprint_distance", "fitness", "rmse", "tx", "ty", "tz", "yaw_deg", "reason",
+]  # fmt: skip
+
+
+class MapError(DataError):
+    """A prior map that cannot be read or written: names the folder/file and what is wrong."""
+
+
+class G2oWriter(Protocol):
+    def save_g2o(self, path: Path) -> None: ...
+
+
+@dataclass
+class PriorMap:
+    path: Path
+    manifest: dict
+    keyframe_ids: np.ndarray  # (K,) int64
+    keyframe_poses: np.ndarray  # (K, 4, 4) optimized world_T_lidar
+    keyframe_stamps: np.ndarray  # (K,) seconds
+    keyframe_frames: np.ndarray  # (K,) input frame indices
+    fingerprints: np.ndarray  # (K, d) float32
+    map_cloud: np.ndarray  # (M, 3) float64, world frame
+    loops: list[dict]  # accepted loops, LOOP_FIELDS as typed values
+    fingerprint_method: str
+    weights_sha256: str | None
+    _submap_points: np.ndarray = field(repr=False, default=None)  # memory-mapped (S, 3) float32
+    _submap_offsets: np.ndarray = field(repr=False, default=None)
+
+    def __len__(self) -> int:
+        return len(self.keyframe_ids)
+
+    def submap(self, i: int) -> np.ndarray:
+        """Keyframe ``i``'s local cloud (n, 3) float64 in its own frame."""
+        if not 0 <= i < len(self):
+            raise IndexError(f"{self.path}: keyframe {i} out of range (map has {len(self)} keyframes)")
+        return np.asarray(self._submap_points[self._submap_offsets[i] : self._submap_offsets[i + 1]], dtype=np.float64)
+
+    @property
+    def frame_poses(self) -> np.ndarray:
+        """One optimized pose per input frame (N, 4, 4), from poses_kitti.txt."""
+        return read_kitti_poses(self.path / "poses_kitti.txt")
+
+
+# --- building blocks -------------------------------------------------------------------------------------
+
+
+def build_map_cloud(poses: np.ndarray, submaps: Sequence[np.ndarray], voxel: float) -> np.ndarray:
+    """Submaps placed at their (optimized) poses, merged and voxelized with open3d."""
+    cloud = o3d.geometry.PointCloud()
+    for pose, submap in zip(poses, submaps):
+        part = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(transform_points(pose, np.asarray(submap, float))))
+        # Voxelize as we go so that memory stays bounded by the map's extent, not the number of keyframes.
+        cloud = (cloud + part).voxel_down_sample(voxel)
+    return np.asarray(cloud.points)
+
+
+def frame_poses_from_keyframes(
+    odometry_poses: np.ndarray, keyframe_frames: np.ndarray, keyframe_odometry: np.ndarray, keyframe_optimized: np.ndarray
+) -> np.ndarray:
+    """Re-anchor each frame's odometry pose to the optimized keyframe before it.
+
+    Frames before the first keyframe keep their odometry pose; the result is then expressed relative to
+    the first frame so that frame 0 is at the identity.
+    """
+    out = odometry_poses.copy()
+    owner = np.searchsorted(keyframe_frames, np.arange(len(odometry_poses)), side="right") - 1
+    valid = owner >= 0
+    k = owner[valid]
+    correction = keyframe_optimized[k] @ inv(keyframe_odometry[k])
+    out[valid] = correction @ odometry_poses[valid]
+    return inv(out[0]) @ out
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _loop_rows(loops: Sequence[LoopClosure], keyframe_frames: np.ndarray) -> list[dict]:
+    return [
+        {
+            "query_frame": int(keyframe_frames[lc.query]),
+            "match_frame": int(keyframe_frames[lc.match]),
+            "query_keyframe": lc.query,
+            "match_keyframe": lc.match,
+            "fingerprint_distance": f"{lc.fingerprint_distance:.6f}",
+            "fitness": f"{lc.fitness:.4f}",
+            "rmse": f"{lc.rmse:.4f}",
+            "tx": f"{lc.match_T_query[0, 3]:.4f}",
+            "ty": f"{lc.match_T_query[1, 3]:.4f}",
+            "tz": f"{lc.match_T_query[2, 3]:.4f}",
+            "yaw_deg": f"{np.degrees(yaw_of(lc.match_T_query)):.3f}",
+            "reason": lc.reason,
+        }
+        for lc in loops
+    ]
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    with open(path, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=LOOP_FIELDS)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _read_loops(path: Path) -> list[dict]:
+    ints = {"query_frame", "match_frame", "query_keyframe", "match_keyframe"}
+    with open(path, newline="") as handle:
+        return [
+            {k: (int(v) if k in ints else v if k == "reason" else float(v)) for k, v in row.items()}
+            for row in csv.DictReader(handle)
+        ]
+
+
+def check_target(path: Path, overwrite: bool) -> None:
+    """Raise MapError unless a map may be written at ``path`` (absent, empty, or a map with ``overwrite``)."""
+    path = Path(path)
+    if not path.exists():
+        return
+    if not path.is_dir():
+        raise MapError(f"{path}: exists and is not a folder; refusing to replace it with a map")
+    if (path / MANIFEST).is_file():
+        if not overwrite:
+            raise MapError(f"{path}: a prior map already exists there (use --overwrite to replace it)")
+    elif any(path.iterdir()):
+        raise MapError(f"{path}: exists and is not a prior map (no {MANIFEST}); refusing to overwrite it")
+
+
+# --- save / load -----------------------------------------------------------------------------------------
+
+
+def save_prior_map(
+    path: Path | str,
+    *,
+    keyframes: Sequence[Keyframe],
+    graph: G2oWriter,
+    frame_poses: np.ndarray,
+    frame_stamps: np.ndarray,
+    loops: Sequence[LoopClosure],
+    config: PipelineConfig,
+    fingerprint_method: str,
+    weights_sha256: str | None,
+    map_cloud: np.ndarray | None = None,
+    creation: dict | None = None,
+    overwrite: bool = False,
+) -> Path:
+    """Write the prior map folder atomically; returns its path.
+
+    ``keyframes`` carry optimized poses; ``frame_poses`` (N,4,4) / ``frame_stamps`` (N,) hold one optimized
+    pose per input frame (a NaN stamp: a skipped frame, left out of poses_tum.txt); ``map_cloud`` defaults to the submaps merged at ``config.map.map_voxel``;
+    ``creation`` adds to the manifest's creation info (input path, frame range, ...).
+    """
+    path = Path(path)
+    if not keyframes:
+        raise MapError(f"{path}: no keyframes to save (the log was empty or too short)")
+    check_target(path, overwrite)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    poses = np.stack([kf.pose for kf in keyframes])
+    if map_cloud is None:
+        map_cloud = build_map_cloud(poses, [kf.submap for kf in keyframes], config.map.map_voxel)
+
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.partial-", dir=path.parent))
+    try:
+        frames = np.array([kf.frame_index for kf in keyframes], dtype=np.int64)
+        np.savez(
+            tmp / "keyframes.npz",
+            ids=np.array([kf.id for kf in keyframes], dtype=np.int64),
+            poses=poses,
+            stamps=np.array([kf.stamp for kf in keyframes], dtype=np.float64),
+            frames=frames,
+        )
+        np.save(tmp / "fingerprints.npy", np.stack([kf.fingerprint for kf in keyframes]).astype(np.float32))
+        (tmp / "submaps").mkdir()
+        sizes = [len(kf.submap) for kf in keyframes]
+        np.save(tmp / "submaps" / "offsets.npy", np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64))
+        np.save(tmp / "submaps" / "points.npy", np.concatenate([kf.submap for kf in keyframes]).astype(np.float32))
+        ply = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(map_cloud, dtype=np.float64)))
+        if not o3d.io.write_point_cloud(str(tmp / "map.ply"), ply):
+            raise MapError(f"{tmp / 'map.ply'}: open3d could not write the map cloud")
+        graph.save_g2o(tmp / "graph.g2o")
+        write_trajectory(tmp / "poses_kitti.txt", frame_poses, format="kitti")
+        stamps = np.asarray(frame_stamps, dtype=np.float64)
+        stamped = np.isfinite(stamps)  # frames skipped as bad input have no stamp: TUM rows carry their own
+        write_trajectory(tmp / "poses_tum.txt", frame_poses[stamped], stamps[stamped], format="tum")
+        _write_csv(tmp / "loops.csv", _loop_rows([lc for lc in loops if lc.accepted], frames))
+        _write_csv(tmp / "loops_rejected.csv", _loop_rows([lc for lc in loops if not lc.accepted], frames))
+        save_config(config, tmp)
+
+        files = sorted(p.relative_to(tmp).as_posix() for p in tmp.rglob("*") if p.is_file())
+        manifest = {
+            "format": MAP_FORMAT_NAME,
+            "format_version": MAP_FORMAT_VERSION,
+            "units": "m",
+            "frames": "world_T_lidar",
+            "fingerprint": {
+                "method": fingerprint_method,
+                "dim": int(keyframes[0].fingerprint.shape[-1]),
+                "weights_sha256": weights_sha256,
+            },
+            "counts": {
+                "keyframes": len(keyframes),
+                "frames": int(len(frame_poses)),
+                "loops_accepted": sum(lc.accepted for lc in loops),
+                "loops_rejected": sum(not lc.accepted for lc in loops),
+                "map_points": int(len(map_cloud)),
+            },
+            "created": {
+                "tool": "locnet-slam",
+                "tool_version": __version__,
+                "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                "host": socket.gethostname(),
+                **(creation or {}),
+            },
+            "config": config.model_dump(mode="json"),
+            "files": {name: _sha256(tmp / name) for name in files},
+        }
+        # The manifest goes last: a folder without it is never taken for a map.
+        (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, default=str))
+        _swap_into_place(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return path
+
+
+def _swap_into_place(tmp: Path, path: Path) -> None:
+    if not path.exists():
+        os.replace(tmp, path)
+        return
+    old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
+    os.replace(path, old / "map")  # a rename within one folder: the old map stays whole until removed
+    try:
+        os.replace(tmp, path)
+    except BaseException:
+        os.replace(old / "map", path)
+        raise
+    finally:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def read_manifest(path: Path | str) -> dict:
+    """The manifest of the map at ``path``, checked for format and version (files are not hashed)."""
+    path = Path(path)
+    if not path.is_dir():
+        raise MapError(f"{path}: no prior map here (folder not found)")
+    manifest_path = path / MANIFEST
+    if not manifest_path.is_file():
+        raise MapError(f"{path}: not a prior map ({MANIFEST} missing; an interrupted run leaves none)")
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise MapError(f"{manifest_path}: corrupt manifest ({exc})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != MAP_FORMAT_NAME:
+        raise MapError(f"{manifest_path}: not a {MAP_FORMAT_NAME} manifest")
+    version = manifest.get("format_version")
+    if version != MAP_FORMAT_VERSION:
+        raise MapError(
+            f"{path}: map format version {version!r}; this locnet-slam {__version__} reads version {MAP_FORMAT_VERSION} "
+            "(rebuild the map with `locnet-slam map`)"
+        )
+    for key in ("files", "fingerprint", "units", "frames"):
+        if key not in manifest:
+            raise MapError(f"{manifest_path}: corrupt manifest (no {key!r} entry)")
+    return manifest
+
+
+def load_prior_map(path: Path | str, expected_weights_sha256: str | None = None, verify: bool = True) -> PriorMap:
+    """Read a prior map, checking version, file checksums (``verify``) and, if given, the LocNet weights."""
+    path = Path(path)
+    manifest = read_manifest(path)
+    for name, digest in manifest["files"].items():
+        file = path / name
+        if not file.is_file():
+            raise MapError(f"{file}: missing from the prior map")
+        if verify and _sha256(file) != digest:
+            raise MapError(f"{file}: checksum mismatch (the file changed after the map was written)")
+    fingerprint = manifest["fingerprint"]
+    weights = fingerprint.get("weights_sha256")
+    if expected_weights_sha256 is not None and weights != expected_weights_sha256:
+        raise MapError(
+            f"{path}: built with {fingerprint.get('method')} weights sha256 {weights}, but the weights in use have "
+            f"{expected_weights_sha256}; fingerprints are not comparable (rebuild the map or pass its weights)"
+        )
+    try:
+        keyframes = np.load(path / "keyframes.npz")
+        cloud = o3d.io.read_point_cloud(str(path / "map.ply"))
+        prior = PriorMap(
+            path=path,
+            manifest=manifest,
+            keyframe_ids=keyframes["ids"],
+            keyframe_poses=keyframes["poses"],
+            keyframe_stamps=keyframes["stamps"],
+            keyframe_frames=keyframes["frames"],
+            fingerprints=np.load(path / "fingerprints.npy"),
+            map_cloud=np.asarray(cloud.points),
+            loops=_read_loops(path / "loops.csv"),
+            fingerprint_method=fingerprint["method"],
+            weights_sha256=weights,
+            _submap_points=np.load(path / "submaps" / "points.npy", mmap_mode="r"),
+            _submap_offsets=np.load(path / "submaps" / "offsets.npy"),
+        )
+    except (OSError, KeyError, ValueError) as exc:
+        raise MapError(f"{path}: unreadable prior map ({exc})") from None
+    k = len(prior.keyframe_ids)
+    if prior.keyframe_poses.shape != (k, 4, 4) or len(prior.fingerprints) != k or len(prior._submap_offsets) != k + 1:
+        raise MapError(f"{path}: inconsistent prior map (keyframes, fingerprints and submaps disagree in count)")
+    return prior

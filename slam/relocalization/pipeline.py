@@ -1,0 +1,337 @@
+"""Relocalization in a prior map: MCL on LocNet matches, ICP refinement, tracking (paper Sec. III-C).
+
+``Relocalizer`` is the per-frame state machine and knows nothing of files; ``RelocalizationPipeline`` reads
+the log, runs odometry and the fingerprinter, and writes the results.
+
+Status per frame:
+  searching  MCL has not converged (or ICP refused its pose); the pose is the weighted mean particle
+  converged  the frame MCL converged and ICP against the map accepted the refined pose
+  tracking   odometry prediction corrected by ICP against the local map
+  lost       tracking failed ``failures_to_lost`` frames in a row; MCL spreads globally again
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Protocol
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from slam.config import PipelineConfig, RelocConfig, save_config
+from slam.datasets.base import DriveLog
+from slam.datasets.scans import iter_frames
+from slam.odometry import Odometry
+from slam.relocalization.mcl import ParticleFilter
+from slam.relocalization.tracking import MapRegistration, PoseTracker
+from slam.trajectory_io import write_trajectory
+from slam.types import DataError, Frame, inv, pose_error, se2_to_se3, transform_points, yaw_of
+from slam.viz import Visualizer
+
+SEARCHING, CONVERGED, TRACKING, LOST = "searching", "converged", "tracking", "lost"
+STATUS_FIELDS = ["frame", "stamp", "status", "particle_spread", "fingerprint_distance", "x", "y", "yaw"]
+
+
+class Fingerprinter(Protocol):
+    weights_sha256: str | None
+
+    def __call__(self, frame: Frame) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class FrameState:
+    status: str
+    pose: np.ndarray  # best estimate, world_T_sensor in the map frame
+    particle_spread: float  # metres (nan while tracking: the particles are not used)
+    fingerprint_distance: float  # to the nearest map fingerprint
+    mcl_seconds: float  # time of the MCL update this frame (0 while tracking)
+
+
+def plausible_fingerprint_distance(fingerprints: np.ndarray, config: RelocConfig) -> float:
+    """Matches farther than this are not observations: out of the mapped area, or a changed scene.
+
+    Default: ``fingerprint_gate_factor`` x the 95th percentile of each map fingerprint's distance to its
+    nearest other map fingerprint (the spread of same-place matches within the map).
+    """
+    if config.max_fingerprint_distance is not None:
+        return config.max_fingerprint_distance
+    if len(fingerprints) < 2:
+        return np.inf
+    distances, _ = cKDTree(fingerprints).query(fingerprints, k=2)
+    return float(config.fingerprint_gate_factor * np.percentile(distances[:, 1], 95))
+
+
+class Relocalizer:
+    """Global localization then tracking against a prior map given as plain arrays."""
+
+    def __init__(
+        self, keyframe_poses: np.ndarray, fingerprints: np.ndarray, map_cloud: np.ndarray, config: RelocConfig
+    ):
+        self.config = config
+        self.keyframe_poses = np.asarray(keyframe_poses, dtype=float)
+        self.fingerprint_index = cKDTree(np.asarray(fingerprints, dtype=float))
+        self.max_fingerprint_distance = plausible_fingerprint_distance(np.asarray(fingerprints, float), config)
+        self._keyframe_xy = cKDTree(self.keyframe_poses[:, :2, 3])
+        self.filter = ParticleFilter(config, self.keyframe_poses[:, :2, 3])
+        self.registration = MapRegistration(map_cloud, config)
+        self.tracker: PoseTracker | None = None
+
+    def match(self, fingerprint: np.ndarray) -> tuple[np.ndarray | None, float]:
+        """Top-k map keyframe positions within the plausible distance (None: no observation), best distance."""
+        k = min(self.config.top_k, self.fingerprint_index.n)
+        distances, indices = self.fingerprint_index.query(np.asarray(fingerprint, dtype=float), k=k)
+        distances, indices = np.atleast_1d(distances), np.atleast_1d(indices)
+        plausible = distances <= self.max_fingerprint_distance
+        observed = self.keyframe_poses[indices[plausible], :2, 3] if plausible.any() else None
+        return observed, float(distances[0])
+
+    def pose_from_particles(self, x: float, y: float, yaw: float) -> np.ndarray:
+        """SE(2) estimate lifted to 6-DoF: z, roll and pitch from the nearest keyframe."""
+        _, nearest = self._keyframe_xy.query([x, y])
+        keyframe = self.keyframe_poses[nearest]
+        pose = se2_to_se3(x, y, yaw - yaw_of(keyframe)) @ keyframe  # rotate the keyframe's attitude about z
+        pose[:3, 3] = [x, y, keyframe[2, 3]]
+        return pose
+
+    def step(self, points: np.ndarray, fingerprint: np.ndarray, odometry_delta: np.ndarray | None) -> FrameState:
+        observed, distance = self.match(fingerprint)
+        if self.tracker is not None:
+            return self._track(points, odometry_delta, distance)
+        start = time.perf_counter()
+        delta = None if odometry_delta is None else (odometry_delta[0, 3], odometry_delta[1, 3], yaw_of(odometry_delta))
+        estimate = self.filter.step(delta, observed)
+        seconds = time.perf_counter() - start
+        pose = self.pose_from_particles(estimate.x, estimate.y, estimate.yaw)
+        if self.filter.converged:
+            refined = self.registration.refine(points, pose)
+            # The gates guard against a confident wrong pose: a wrong place does not fit the map.
+            shift = np.linalg.norm(refined.pose[:2, 3] - pose[:2, 3])
+            if self.registration.accepts(refined) and shift <= 2.0 * self.config.converged_spread:
+                self.tracker = PoseTracker(self.registration, self.config, refined.pose)
+                return FrameState(CONVERGED, refined.pose, estimate.spread, distance, seconds)
+        return FrameState(SEARCHING, pose, estimate.spread, distance, seconds)
+
+    def _track(self, points: np.ndarray, odometry_delta: np.ndarray | None, distance: float) -> FrameState:
+        step = self.tracker.track(points, np.eye(4) if odometry_delta is None else odometry_delta)
+        if not step.lost:
+            return FrameState(TRACKING, step.pose, np.nan, distance, 0.0)
+        self.tracker = None
+        self.filter.spread_globally()
+        return FrameState(LOST, step.pose, np.nan, distance, 0.0)
+
+
+# --- ground truth in the map frame ----------------------------------------------------------------------
+
+
+def _sim_info(folder: Path | str | None) -> dict | None:
+    if folder is None:
+        return None
+    path = Path(folder)
+    path = path if path.suffix == ".json" else path / "sim.json"
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataError(f"{path}: corrupt simulation info ({exc})") from None
+
+
+def map_source_path(manifest: dict) -> Path | None:
+    """The drive log the map was built from, as recorded in the manifest's creation info."""
+    created = manifest.get("created", {})
+    source = created.get("input") or created.get("log") or created.get("source")
+    return None if source is None else Path(source)
+
+
+def ground_truth_in_map_frame(log: DriveLog, manifest: dict) -> np.ndarray | None:
+    """The query log's GT (N,4,4) expressed in the map's frame, or None when it cannot be known.
+
+    Simulated logs store GT relative to their own first frame plus ``world_T_origin`` in sim.json, and the
+    map's frame is its mapping log's first frame: map_T_query = inv(world_T_origin_map) @ world_T_origin_query.
+    """
+    if log.gt_poses is None:
+        return None
+    query, mapped = _sim_info(log.path), _sim_info(map_source_path(manifest))
+    if query is None or mapped is None or "world_T_origin" not in query or "world_T_origin" not in mapped:
+        return None
+    map_T_query = inv(np.asarray(mapped["world_T_origin"], float)) @ np.asarray(query["world_T_origin"], float)
+    return map_T_query @ np.asarray(log.gt_poses, float)
+
+
+# --- the pipeline ---------------------------------------------------------------------------------------
+
+
+@dataclass
+class RelocResult:
+    out: Path | None
+    frames: np.ndarray  # log indices of the processed frames
+    statuses: list[str]
+    poses: np.ndarray  # (N, 4, 4) map frame
+    stamps: np.ndarray
+    particle_spread: np.ndarray
+    fingerprint_distance: np.ndarray
+    mcl_seconds: np.ndarray  # per searching frame
+    travelled: np.ndarray  # odometry distance from the first frame, metres
+    gt_poses: np.ndarray | None = None
+    summary: dict = field(default_factory=dict)
+
+    @property
+    def localized(self) -> bool:
+        return any(s in (CONVERGED, TRACKING) for s in self.statuses)
+
+
+def summarize(result: RelocResult, max_fingerprint_distance: float) -> dict:
+    """Figures for the summary table and summary.json."""
+    statuses = np.array(result.statuses)
+    n = len(statuses)
+    converged_at = np.flatnonzero(statuses == CONVERGED)
+    summary: dict = {
+        "frames": n,
+        "localized": bool(len(converged_at)),
+        "verdict": "localized" if len(converged_at) else "cannot localize (no convergence in the mapped area)",
+        "convergences": int(len(converged_at)),
+        "lost": int(np.sum(statuses == LOST)),
+        "tracking_share": float(np.mean(np.isin(statuses, [CONVERGED, TRACKING]))) if n else 0.0,
+        "mcl_ms_per_frame": float(1000 * np.mean(result.mcl_seconds)) if len(result.mcl_seconds) else float("nan"),
+        "plausible_fingerprint_distance": max_fingerprint_distance,
+        "median_fingerprint_distance": float(np.median(result.fingerprint_distance)) if n else float("nan"),
+    }
+    if len(converged_at):
+        first = int(converged_at[0])
+        summary["convergence_frame"] = first
+        summary["time_to_convergence_s"] = float(result.stamps[first] - result.stamps[0])
+        summary["distance_to_convergence_m"] = float(result.travelled[first])
+    if result.gt_poses is not None:
+        errors = np.array([pose_error(g, p) for g, p in zip(result.gt_poses, result.poses)])
+        tracked = np.isin(statuses, [CONVERGED, TRACKING])
+        summary["gt"] = True
+        if tracked.any():
+            t, r = errors[tracked, 0], np.degrees(errors[tracked, 1])
+            summary["tracking_median_error_m"] = float(np.median(t))
+            summary["tracking_median_error_deg"] = float(np.median(r))
+            summary["tracking_share_below_0.1m_0.2deg"] = float(np.mean((t < 0.1) & (r < 0.2)))
+            summary["tracking_share_below_1m_2deg"] = float(np.mean((t < 1.0) & (r < 2.0)))
+    return summary
+
+
+class RelocalizationPipeline:
+    """``run()``: localize every frame of ``log`` in ``prior_map``, write poses, status and a summary to ``out``."""
+
+    def __init__(
+        self,
+        log: DriveLog,
+        prior_map,
+        config: PipelineConfig,
+        fingerprinter: Fingerprinter,
+        visualizer: Visualizer | None = None,
+        out: Path | str | None = None,
+        progress: Callable[[int, int], None] | None = None,
+    ):
+        self.log = log
+        self.prior_map = prior_map
+        self.config = config
+        self.fingerprinter = fingerprinter
+        self.visualizer = visualizer or Visualizer()
+        self.out = None if out is None else Path(out)
+        self.progress = progress
+        self._check_compatible()
+
+    def _check_compatible(self) -> None:
+        expected = self.prior_map.weights_sha256
+        if expected is not None and self.fingerprinter.weights_sha256 != expected:
+            raise DataError(
+                f"{self.prior_map.path}: map built with fingerprint weights sha256 {expected}, but the fingerprinter "
+                f"uses {self.fingerprinter.weights_sha256}; fingerprints are not comparable"
+            )
+        if len(self.log) == 0:
+            raise DataError(f"{self.log.path}: the drive log has no frames")
+
+    def run(self) -> RelocResult:
+        relocalizer = Relocalizer(
+            self.prior_map.keyframe_poses, self.prior_map.fingerprints, self.prior_map.map_cloud, self.config.reloc
+        )
+        odometry = Odometry(self.config.odometry, self.config.data)
+        gt = ground_truth_in_map_frame(self.log, self.prior_map.manifest)
+        self.visualizer.log_map_cloud(self.prior_map.map_cloud)
+        self.visualizer.log_keyframes(self.prior_map.keyframe_poses)
+        states, indices, stamps, travelled, distance = [], [], [], [], 0.0
+        for i, frame in iter_frames(self.log, self.config.data.on_bad_frame):
+            odometry.register_frame(frame)
+            delta = odometry.last_delta if states else None
+            distance += 0.0 if delta is None else float(np.linalg.norm(delta[:3, 3]))
+            state = relocalizer.step(frame.points, self.fingerprinter(frame), delta)
+            states.append(state)
+            indices.append(i)
+            stamps.append(frame.stamp)
+            travelled.append(distance)
+            self._log_frame(i, frame, state, relocalizer, None if gt is None else gt[i])
+            if self.progress is not None:
+                self.progress(i + 1, len(self.log))
+        if not states:
+            raise DataError(f"{self.log.path}: no usable frame to localize")
+        result = RelocResult(
+            out=self.out,
+            frames=np.array(indices),
+            statuses=[s.status for s in states],
+            poses=np.stack([s.pose for s in states]),
+            stamps=np.array(stamps, dtype=float),
+            particle_spread=np.array([s.particle_spread for s in states]),
+            fingerprint_distance=np.array([s.fingerprint_distance for s in states]),
+            mcl_seconds=np.array([s.mcl_seconds for s in states if s.status == SEARCHING]),
+            travelled=np.array(travelled),
+            gt_poses=None if gt is None else gt[indices],
+        )
+        result.summary = summarize(result, relocalizer.max_fingerprint_distance)
+        if self.out is not None:
+            self.write(result)
+        return result
+
+    def _log_frame(self, i: int, frame: Frame, state: FrameState, relocalizer: Relocalizer, gt: np.ndarray | None):
+        viz = self.visualizer
+        viz.set_frame(i, frame.stamp)
+        viz.log_pose("estimate", state.pose)
+        viz.log_scalar("reloc/fingerprint_distance", state.fingerprint_distance)
+        if state.status == SEARCHING:
+            viz.log_particles(relocalizer.filter.particles, relocalizer.filter.weights)
+            viz.log_scalar("reloc/particle_spread", state.particle_spread)
+        if i % max(self.config.viz.scan_every, 1) == 0:
+            viz.log_scan(transform_points(state.pose, frame.points), frame.ring)
+        if gt is not None:
+            viz.log_pose("ground_truth", gt)
+            t, r = pose_error(gt, state.pose)
+            viz.log_scalar("reloc/error_m", t)
+            viz.log_scalar("reloc/error_deg", float(np.degrees(r)))
+
+    def write(self, result: RelocResult) -> None:
+        """Everything goes to a temporary folder renamed into place: a failed run loses nothing."""
+        out = self.out
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+        try:
+            write_trajectory(tmp / "poses_kitti.txt", result.poses, format="kitti")
+            write_trajectory(tmp / "poses_tum.txt", result.poses, result.stamps, format="tum")
+            with open(tmp / "status.csv", "w", newline="") as handle:
+                writer = csv.writer(handle)
+                writer.writerow(STATUS_FIELDS)
+                for i, (status, pose) in enumerate(zip(result.statuses, result.poses)):
+                    writer.writerow(
+                        [result.frames[i], f"{result.stamps[i]:.6f}", status, f"{result.particle_spread[i]:.3f}",
+                         f"{result.fingerprint_distance[i]:.4f}", f"{pose[0, 3]:.3f}", f"{pose[1, 3]:.3f}",
+                         f"{yaw_of(pose):.5f}"]
+                    )  # fmt: skip
+            summary = {"log": str(self.log.path), "map": str(self.prior_map.path), **result.summary}
+            (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
+            save_config(self.config, tmp)
+            if out.exists():
+                shutil.rmtree(out)
+            os.replace(tmp, out)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise

@@ -1,0 +1,98 @@
+"""Fine pose from ICP against the prior map's cloud, and frame-by-frame tracking with failure detection.
+
+Coarse to fine as in the paper: the MCL pose seeds point-to-plane ICP (open3d) of the current scan against
+the map cloud, which gives the 6-DoF pose; tracking then predicts by odometry and corrects by ICP against
+the map cloud cropped around the pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+
+from slam.config import RelocConfig
+
+
+@dataclass(frozen=True)
+class Registration:
+    pose: np.ndarray  # world_T_sensor after ICP
+    fitness: float  # share of scan points with a map point within the correspondence distance
+    rmse: float  # inlier RMSE, metres
+
+
+class MapRegistration:
+    """ICP of scans against the map cloud; normals are estimated once, the local map is cropped per call."""
+
+    def __init__(self, map_cloud: np.ndarray, config: RelocConfig):
+        if len(map_cloud) == 0:
+            raise ValueError("the prior map's cloud is empty")
+        self.config = config
+        self.cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(map_cloud, dtype=np.float64)))
+        self.cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * config.icp_voxel, max_nn=20))
+        self._tree_xy = cKDTree(np.asarray(map_cloud)[:, :2])
+
+    def local_map(self, center_xy: np.ndarray) -> o3d.geometry.PointCloud:
+        indices = self._tree_xy.query_ball_point(center_xy, self.config.local_map_radius)
+        return self.cloud.select_by_index(indices)
+
+    def prepare_scan(self, points: np.ndarray) -> o3d.geometry.PointCloud:
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+        return cloud.voxel_down_sample(self.config.icp_voxel)
+
+    def register(self, scan: o3d.geometry.PointCloud, initial: np.ndarray, distances: tuple[float, ...]) -> Registration:
+        """Point-to-plane ICP from ``initial`` with shrinking correspondence distances (the last one scores)."""
+        target = self.local_map(initial[:2, 3])
+        if len(target.points) < 3:
+            return Registration(initial, 0.0, np.inf)
+        pose = initial
+        estimation = o3d.pipelines.registration.TransformationEstimationPointToPlane()
+        criteria = o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=30)
+        for distance in distances:
+            result = o3d.pipelines.registration.registration_icp(scan, target, distance, pose, estimation, criteria)
+            pose = np.asarray(result.transformation).copy()
+        return Registration(pose, float(result.fitness), float(result.inlier_rmse) if result.fitness > 0 else np.inf)
+
+    def refine(self, points: np.ndarray, initial: np.ndarray) -> Registration:
+        """Relocalization: the MCL pose may be metres and degrees off, so start wide and shrink."""
+        c = self.config.icp_max_correspondence
+        return self.register(self.prepare_scan(points), initial, (4.0 * c, 2.0 * c, c))
+
+    def accepts(self, registration: Registration) -> bool:
+        return registration.fitness >= self.config.track_min_fitness and registration.rmse <= self.config.icp_max_rmse
+
+
+@dataclass(frozen=True)
+class TrackStep:
+    pose: np.ndarray
+    fitness: float
+    ok: bool
+    lost: bool
+
+
+class PoseTracker:
+    """Odometry prediction corrected by ICP against the local map.
+
+    A frame fails when ICP fitness is below ``track_min_fitness``, the RMSE above ``icp_max_rmse`` or the
+    correction jumps more than ``track_max_jump`` from the odometry prediction; a failed frame keeps the
+    prediction. ``failures_to_lost`` consecutive failures: lost.
+    """
+
+    def __init__(self, registration: MapRegistration, config: RelocConfig, pose: np.ndarray):
+        self.registration = registration
+        self.config = config
+        self.pose = pose
+        self.failures = 0
+
+    def track(self, points: np.ndarray, odometry_delta: np.ndarray) -> TrackStep:
+        predicted = self.pose @ odometry_delta
+        result = self.registration.register(
+            self.registration.prepare_scan(points), predicted, (self.config.icp_max_correspondence,)
+        )
+        jump = float(np.linalg.norm(result.pose[:3, 3] - predicted[:3, 3]))
+        ok = self.registration.accepts(result) and jump <= self.config.track_max_jump
+        self.pose = result.pose if ok else predicted
+        self.failures = 0 if ok else self.failures + 1
+        return TrackStep(self.pose, result.fitness, ok, self.failures >= self.config.failures_to_lost)

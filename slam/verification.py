@@ -1,0 +1,127 @@
+"""Geometric verification of a loop candidate between two keyframe submaps.
+
+LocNet fingerprints are rotation invariant, so a candidate says nothing about the relative heading
+(a revisit may even drive the other way). Verification therefore:
+
+1. coarse yaw search: the query submap is turned in ``yaw_steps`` steps about z; each yaw is scored by
+   the share of query points within ``coarse_radius`` of a match point (one scipy kd-tree, built once);
+2. refines the best ``yaw_hypotheses`` yaws with Open3D ICP (point-to-plane or generalized ICP), first
+   at ``coarse_radius`` then at ``max_correspondence``, and keeps the best fitness;
+3. accepts only when every gate passes (the first that fails is the ``reason``):
+   - the registration moved the query by at most ``max_loop_offset`` (farther lies outside what a
+     search started at zero offset can find reliably; candidates that odometry already places farther
+     apart than this plus the drift allowance below are rejected before any ICP);
+   - fitness >= ``min_fitness``: share of query points with a match point within ``max_correspondence``;
+   - inlier RMSE <= ``max_rmse``;
+   - odometry consistency: the loop's correction to odometry (the distance between the relative pose
+     odometry predicts and the one ICP found) is at most ``max_odometry_disagreement`` times the distance
+     travelled since the match, plus ``odometry_slack`` (odometry drift grows with travel; far beyond
+     that the match is more likely a look-alike place than drift).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+
+from slam.config import VerificationConfig
+from slam.types import LoopCandidate, LoopClosure, inv, se2_to_se3, transform_points
+
+reg = o3d.pipelines.registration
+
+
+def _cloud(points: np.ndarray, normal_radius: float) -> o3d.geometry.PointCloud:
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=normal_radius, max_nn=20))
+    return cloud
+
+
+class LoopVerifier:
+    def __init__(self, config: VerificationConfig):
+        self.config = config
+        if config.icp_method == "gicp":
+            self._estimation = reg.TransformationEstimationForGeneralizedICP()
+        else:
+            self._estimation = reg.TransformationEstimationPointToPlane()
+
+    def coarse_yaws(self, query: np.ndarray, match: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Yaw hypotheses (radians, best first) and their overlap scores."""
+        c = self.config
+        rng = np.random.default_rng(0)  # a fixed subsample: verification must be repeatable
+        sample = query[rng.choice(len(query), size=min(len(query), c.coarse_samples), replace=False)]
+        tree = cKDTree(match)
+        yaws = np.arange(c.yaw_steps) * (2 * np.pi / c.yaw_steps)
+        scores = np.empty(len(yaws))
+        for i, yaw in enumerate(yaws):
+            distances, _ = tree.query(transform_points(se2_to_se3(0, 0, yaw), sample), distance_upper_bound=c.coarse_radius)
+            scores[i] = np.mean(np.isfinite(distances))
+        order = np.argsort(-scores)
+        return yaws[order], scores[order]
+
+    def register(self, query: np.ndarray, match: np.ndarray) -> tuple[np.ndarray, float, float, float]:
+        """match_T_query, fitness, inlier RMSE and the coarse yaw it started from."""
+        c = self.config
+        source = _cloud(query, c.normal_radius)
+        coarse_source = source.voxel_down_sample(c.coarse_radius / 2)  # the wide first pass needs few points
+        target = _cloud(match, c.normal_radius)
+        yaws, _ = self.coarse_yaws(query, match)
+        criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-4, relative_rmse=1e-4, max_iteration=c.icp_iterations)
+        best = None
+        for yaw in yaws[: c.yaw_hypotheses]:
+            coarse = reg.registration_icp(
+                coarse_source, target, c.coarse_radius, se2_to_se3(0, 0, yaw), self._estimation, criteria
+            )
+            result = reg.registration_icp(
+                source, target, c.max_correspondence, coarse.transformation, self._estimation, criteria
+            )
+            if best is None or result.fitness > best[0].fitness:
+                best = (result, yaw)
+            if result.fitness >= c.min_fitness:  # hypotheses come best first: a passing one ends the search
+                break
+        result, yaw = best
+        return np.array(result.transformation), float(result.fitness), float(result.inlier_rmse), float(yaw)
+
+    def verify(
+        self,
+        candidate: LoopCandidate,
+        query_submap: np.ndarray,
+        match_submap: np.ndarray,
+        odometry_match_T_query: np.ndarray,
+        travelled: float,
+    ) -> LoopClosure:
+        """Register the submaps and apply the gates; ``travelled``: odometry distance from match to query (m)."""
+        c = self.config
+        allowed = c.max_odometry_disagreement * travelled + c.odometry_slack
+        predicted_offset = float(np.linalg.norm(odometry_match_T_query[:3, 3]))
+        if predicted_offset > allowed + c.max_loop_offset:
+            # No registration within max_loop_offset could pass the odometry gate: skip the ICP.
+            return LoopClosure(
+                candidate.query, candidate.match, candidate.fingerprint_distance, np.eye(4), 0.0, np.inf, False,
+                f"odometry puts the places {predicted_offset:.0f} m apart (> {allowed + c.max_loop_offset:.0f} m)",
+                {"travelled": travelled},
+            )
+        match_T_query, fitness, rmse, yaw = self.register(query_submap, match_submap)
+        correction = float(np.linalg.norm((inv(odometry_match_T_query) @ match_T_query)[:3, 3]))
+        offset = float(np.linalg.norm(match_T_query[:3, 3]))
+        if offset > c.max_loop_offset:
+            reason = f"registration offset {offset:.1f} m > {c.max_loop_offset:.1f} m"
+        elif fitness < c.min_fitness:
+            reason = f"fitness {fitness:.2f} < {c.min_fitness:.2f}"
+        elif rmse > c.max_rmse:
+            reason = f"rmse {rmse:.2f} m > {c.max_rmse:.2f} m"
+        elif correction > allowed:
+            reason = f"correction {correction:.1f} m > {allowed:.1f} m allowed after {travelled:.0f} m of travel"
+        else:
+            reason = "accepted"
+        return LoopClosure(
+            query=candidate.query,
+            match=candidate.match,
+            fingerprint_distance=candidate.fingerprint_distance,
+            match_T_query=match_T_query,
+            fitness=fitness,
+            rmse=rmse,
+            accepted=reason == "accepted",
+            reason=reason,
+            extra={"coarse_yaw": yaw, "correction": correction, "travelled": travelled},
+        )

@@ -1,0 +1,86 @@
+"""Ring-histogram representation: known inputs, normalisation, and yaw invariance on real KITTI scans."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from locnet.config import RepresentationConfig
+from locnet.representation import frame_representation, ring_histograms
+from slam.types import DataError, Frame
+
+KITTI = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti" / "sequences" / "00" / "velodyne"
+
+
+def circle(radius: float, count: int, z: float = 0.0) -> np.ndarray:
+    angle = np.linspace(0, 2 * np.pi, count, endpoint=False)
+    return np.column_stack([radius * np.cos(angle), radius * np.sin(angle), np.full(count, z)])
+
+
+def test_uniform_ring_fills_one_bucket():
+    config = RepresentationConfig(rings=4)
+    # 10 m circle, 1000 points: chord = 2 * 10 * sin(pi / 1000) = 6.28 cm -> bucket floor((0.0628 - 0.01) / 0.005) = 10
+    image = ring_histograms(circle(10.0, 1000), np.full(1000, 2), config)
+    assert image.shape == (4, 80) and image.dtype == np.float32
+    assert image[2, 10] == pytest.approx(1.0)  # every point (the ring is closed) in one bucket, normalised
+    assert image.sum() == pytest.approx(1.0)
+    assert not image[[0, 1, 3]].any()  # missing rings are zero rows
+
+
+def test_out_of_range_distances_and_low_points_are_dropped():
+    config = RepresentationConfig(rings=2)
+    sparse = circle(30.0, 100)  # chords of 1.9 m: beyond d_max
+    low = circle(10.0, 1000, z=-3.5)  # below z_min
+    points = np.vstack([sparse, low])
+    ring = np.r_[np.zeros(100, int), np.ones(1000, int)]
+    image = ring_histograms(points, ring, config)
+    assert not image.any()
+
+
+def test_point_order_does_not_matter():
+    rng = np.random.default_rng(0)
+    points = np.vstack([circle(8.0 + k, 700) + rng.normal(0, 0.01, (700, 3)) for k in range(3)])
+    ring = np.repeat(np.arange(3), 700)
+    perm = rng.permutation(len(points))
+    config = RepresentationConfig(rings=3)
+    np.testing.assert_allclose(ring_histograms(points, ring, config), ring_histograms(points[perm], ring[perm], config))
+
+
+def test_frame_without_ring_is_bad_input():
+    with pytest.raises(DataError, match="scan7"):
+        frame_representation(Frame(np.zeros((10, 3)), 0.0, source="scan7"))
+    with pytest.raises(DataError, match="ring"):
+        ring_histograms(np.zeros((10, 3)), np.zeros(9))
+
+
+def read_kitti(name: str):
+    path = KITTI / f"{name}.bin"
+    if not path.is_file():
+        pytest.skip(f"real KITTI scans not found under {KITTI}")
+    from slam.datasets.rings import recover_rings
+
+    points = np.fromfile(path, dtype=np.float32).reshape(-1, 4)[:, :3].astype(np.float64)
+    ring, n_rings = recover_rings(points, expected_rings=64)
+    return points, ring, n_rings
+
+
+@pytest.fixture(scope="module")
+def kitti_scan():
+    return read_kitti("000000")
+
+
+@pytest.mark.shared_data
+def test_yaw_rotation_barely_changes_real_kitti_image(kitti_scan):
+    points, ring, n_rings = kitti_scan
+    assert n_rings == 64
+    image = ring_histograms(points, ring)
+    assert image.sum() > 30  # most of the 64 rings hold in-range distances
+    rng = np.random.default_rng(1)
+    for yaw in rng.uniform(-np.pi, np.pi, 3):
+        c, s = np.cos(yaw), np.sin(yaw)
+        rotated = points @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T
+        change = np.abs(ring_histograms(rotated, ring) - image).sum() / image.sum()
+        assert change < 1e-3, f"yaw {yaw:.2f}: relative L1 change {change:.2e}"
+    # for scale: the next real scan (~0.8 m further) changes the image far more than any rotation
+    next_points, next_ring, _ = read_kitti("000001")
+    assert np.abs(ring_histograms(next_points, next_ring) - image).sum() / image.sum() > 0.05

@@ -1,0 +1,139 @@
+"""Prior map folder: round trip, atomic replacement, and the refusals load_prior_map promises."""
+
+import json
+
+import numpy as np
+import pytest
+
+import slam.map_io as map_io
+from slam.config import PipelineConfig
+from slam.map_io import MAP_FORMAT_VERSION, MapError, load_prior_map, save_prior_map
+from slam.pose_graph import PoseGraph, load_g2o
+from slam.types import Keyframe, LoopClosure, se2_to_se3
+
+EXPECTED_FILES = {
+    "manifest.json", "graph.g2o", "keyframes.npz", "fingerprints.npy", "submaps/points.npy", "submaps/offsets.npy",
+    "map.ply", "poses_kitti.txt", "poses_tum.txt", "loops.csv", "loops_rejected.csv", "config.yaml",
+}  # fmt: skip
+
+
+def make_map_inputs(seed: int = 0, keyframes: int = 6, frames_per_keyframe: int = 3):
+    rng = np.random.default_rng(seed)
+    config = PipelineConfig().finalize()
+    graph = PoseGraph(config.graph)
+    kfs = []
+    for i in range(keyframes):
+        pose = se2_to_se3(2.0 * i, 0.1 * i, 0.05 * i)
+        graph.add_keyframe(pose)
+        submap = rng.uniform(-10, 10, size=(200 + 10 * i, 3))
+        kfs.append(Keyframe(i, i * frames_per_keyframe, 0.1 * i * frames_per_keyframe, pose, rng.normal(size=8), submap))
+    graph.add_loop(keyframes - 1, 0, se2_to_se3(10.0, 0.5, 0.25))
+    graph.optimize()
+    for kf in kfs:
+        kf.pose = graph.pose(kf.id)
+    n = keyframes * frames_per_keyframe
+    frame_poses = np.stack([se2_to_se3(2.0 * i / frames_per_keyframe, 0, 0) for i in range(n)])
+    loops = [
+        LoopClosure(keyframes - 1, 0, 0.12, se2_to_se3(10.0, 0.5, 0.25), 0.81, 0.07, True, "accepted"),
+        LoopClosure(3, 1, 0.4, np.eye(4), 0.2, 0.5, False, "fitness 0.20 < 0.50"),
+    ]
+    return dict(
+        keyframes=kfs,
+        graph=graph,
+        frame_poses=frame_poses,
+        frame_stamps=0.1 * np.arange(n),
+        loops=loops,
+        config=config,
+        fingerprint_method="test-random",
+        weights_sha256="ab" * 32,
+        creation={"input_path": "/logs/x", "frame_range": "::"},
+    )
+
+
+def test_round_trip_writes_every_file(tmp_path):
+    inputs = make_map_inputs()
+    path = save_prior_map(tmp_path / "map", **inputs)
+    files = {p.relative_to(path).as_posix() for p in path.rglob("*") if p.is_file()}
+    assert files == EXPECTED_FILES
+    assert not [p for p in tmp_path.iterdir() if p.name != "map"], "temporary folders left behind"
+
+    prior = load_prior_map(path, expected_weights_sha256="ab" * 32)
+    kfs = inputs["keyframes"]
+    assert len(prior) == len(kfs)
+    np.testing.assert_allclose(prior.keyframe_poses, np.stack([kf.pose for kf in kfs]))
+    np.testing.assert_array_equal(prior.keyframe_frames, [kf.frame_index for kf in kfs])
+    np.testing.assert_allclose(prior.fingerprints, np.stack([kf.fingerprint for kf in kfs]), rtol=1e-6)
+    for i, kf in enumerate(kfs):
+        np.testing.assert_allclose(prior.submap(i), kf.submap, atol=1e-5)  # stored as float32
+    assert prior.map_cloud.shape[1] == 3 and 0 < len(prior.map_cloud) <= sum(len(kf.submap) for kf in kfs)
+    assert [(lp["query_frame"], lp["match_frame"]) for lp in prior.loops] == [(15, 0)]
+    assert prior.loops[0]["fitness"] == pytest.approx(0.81)
+    np.testing.assert_allclose(prior.frame_poses, inputs["frame_poses"], atol=1e-6)  # KITTI text keeps 9 significant digits
+    tum = np.loadtxt(path / "poses_tum.txt")
+    assert tum.shape == (len(inputs["frame_poses"]), 8)
+    manifest = prior.manifest
+    assert manifest["format_version"] == MAP_FORMAT_VERSION and manifest["units"] == "m"
+    assert manifest["frames"] == "world_T_lidar" and manifest["created"]["input_path"] == "/logs/x"
+    assert manifest["fingerprint"] == {"method": "test-random", "dim": 8, "weights_sha256": "ab" * 32}
+    assert set(manifest["files"]) == EXPECTED_FILES - {"manifest.json"}
+    g2o_poses, _ = load_g2o(path / "graph.g2o")
+    np.testing.assert_allclose(g2o_poses, prior.keyframe_poses, atol=1e-4)
+
+
+def test_failure_mid_write_keeps_previous_map(tmp_path, monkeypatch):
+    path = save_prior_map(tmp_path / "map", **make_map_inputs(seed=0))
+    before = (path / "manifest.json").read_text()
+
+    def crash(*args, **kwargs):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(map_io, "write_trajectory", crash)
+    with pytest.raises(RuntimeError, match="disk full"):
+        save_prior_map(path, **make_map_inputs(seed=1), overwrite=True)
+    assert (path / "manifest.json").read_text() == before
+    load_prior_map(path)  # still whole, checksums intact
+    assert [p.name for p in tmp_path.iterdir()] == ["map"], "partial folder left behind"
+
+    monkeypatch.undo()
+    save_prior_map(path, **make_map_inputs(seed=1), overwrite=True)
+    assert (path / "manifest.json").read_text() != before
+
+
+def test_refuses_to_overwrite(tmp_path):
+    path = save_prior_map(tmp_path / "map", **make_map_inputs())
+    with pytest.raises(MapError, match="already exists"):
+        save_prior_map(path, **make_map_inputs())
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "thesis.tex").write_text("precious")
+    with pytest.raises(MapError, match="not a prior map"):
+        save_prior_map(other, **make_map_inputs(), overwrite=True)
+    assert (other / "thesis.tex").read_text() == "precious"
+
+
+def test_load_refusals(tmp_path):
+    with pytest.raises(MapError, match="folder not found"):
+        load_prior_map(tmp_path / "nowhere")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(MapError, match="manifest.json missing"):
+        load_prior_map(tmp_path / "empty")
+
+    path = save_prior_map(tmp_path / "map", **make_map_inputs())
+    with pytest.raises(MapError, match="weights"):
+        load_prior_map(path, expected_weights_sha256="cd" * 32)
+
+    points = path / "submaps" / "points.npy"
+    original = points.read_bytes()
+    points.write_bytes(original[:-4] + b"\0\0\0\1")
+    with pytest.raises(MapError, match=r"points\.npy: checksum mismatch"):
+        load_prior_map(path)
+    points.write_bytes(original)
+
+    manifest_path = path / "manifest.json"
+    manifest = json.loads(manifest_path.read_text())
+    manifest_path.write_text(json.dumps({**manifest, "format_version": MAP_FORMAT_VERSION + 1}))
+    with pytest.raises(MapError, match="format version"):
+        load_prior_map(path)
+    manifest_path.write_text("{ not json")
+    with pytest.raises(MapError, match="corrupt manifest"):
+        load_prior_map(path)

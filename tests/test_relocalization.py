@@ -1,0 +1,155 @@
+"""ICP refinement and tracking against a map cloud (real KITTI scan), the relocalizer's state machine."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from slam.config import RelocConfig
+from slam.relocalization.pipeline import CONVERGED, LOST, SEARCHING, TRACKING, Relocalizer
+from slam.relocalization.tracking import MapRegistration, PoseTracker
+from slam.types import inv, pose_error, se2_to_se3, transform_points
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+SCAN = DATA / "kitti" / "sequences" / "00" / "velodyne" / "000000.bin"
+
+
+@pytest.fixture(scope="module")
+def kitti_scan() -> np.ndarray:
+    if not SCAN.is_file():
+        pytest.skip(f"shared KITTI scan not found at {SCAN}")
+    points = np.fromfile(SCAN, dtype=np.float32).reshape(-1, 4)[:, :3].astype(np.float64)
+    keep = np.linalg.norm(points, axis=1) > 2.0
+    return points[keep]
+
+
+@pytest.fixture(scope="module")
+def registration(kitti_scan) -> MapRegistration:
+    import open3d as o3d
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(kitti_scan)).voxel_down_sample(0.2)
+    return MapRegistration(np.asarray(cloud.points), RelocConfig())
+
+
+def test_refinement_recovers_a_known_offset(kitti_scan, registration):
+    truth = se2_to_se3(1.5, -0.8, np.radians(4.0), 0.1)
+    query = transform_points(inv(truth), kitti_scan)  # the same place seen from the offset pose
+    result = registration.refine(query, np.eye(4))  # the seed is off by 1.7 m and 4 deg, like an MCL pose
+    t, r = pose_error(truth, result.pose)
+    assert t < 0.05 and np.degrees(r) < 0.2
+    assert registration.accepts(result) and result.fitness > 0.9
+
+
+def test_tracker_corrects_odometry_and_detects_failure(kitti_scan, registration):
+    config = registration.config
+    truth = se2_to_se3(0.6, 0.2, np.radians(1.0))
+    tracker = PoseTracker(registration, config, np.eye(4))
+    drifted_odometry = se2_to_se3(0.9, 0.0, 0.0)  # 0.3 m and 1 deg wrong
+    step = tracker.track(transform_points(inv(truth), kitti_scan), drifted_odometry)
+    t, r = pose_error(truth, step.pose)
+    assert step.ok and not step.lost and t < 0.05 and np.degrees(r) < 0.2
+    # A scan from somewhere else (a random box of points) does not fit: failures, then lost.
+    elsewhere = np.random.default_rng(0).uniform(-30, 30, (5000, 3))
+    steps = [tracker.track(elsewhere, np.eye(4)) for _ in range(config.failures_to_lost)]
+    assert [s.ok for s in steps] == [False] * config.failures_to_lost
+    assert [s.lost for s in steps] == [False] * (config.failures_to_lost - 1) + [True]
+
+
+def test_relocalizer_converges_tracks_and_refuses_unknown_places(kitti_scan):
+    """One real scan as the whole 'map': keyframes along a street, each with a distinct fingerprint."""
+    import open3d as o3d
+
+    map_cloud = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(kitti_scan)).voxel_down_sample(0.2).points)
+    xs = np.arange(-20.0, 21.0, 2.0)
+    keyframes = np.stack([se2_to_se3(x, 0.0, 0.0) for x in xs])
+    fingerprints = np.column_stack([xs, np.zeros_like(xs)])  # a fingerprint that encodes x: a perfect matcher
+    config = RelocConfig(particles=1000, seed=1)
+    relocalizer = Relocalizer(keyframes, fingerprints, map_cloud, config)
+    states, previous = [], None
+    for x in np.arange(-10.0, 10.0, 0.5):  # drive along +x through the scanned place
+        pose = se2_to_se3(x, 0.0, 0.0)
+        delta = None if previous is None else inv(previous) @ pose
+        states.append(relocalizer.step(transform_points(inv(pose), kitti_scan), np.array([x, 0.0]), delta))
+        previous = pose
+    statuses = [s.status for s in states]
+    assert statuses[0] == SEARCHING and CONVERGED in statuses
+    assert set(statuses[statuses.index(CONVERGED) + 1 :]) == {TRACKING}
+    t, r = pose_error(previous, states[-1].pose)
+    assert t < 0.1 and np.degrees(r) < 0.5
+    # Fingerprints far outside the map's range are no observation; unrelated scans make tracking lost.
+    unknown = np.random.default_rng(0).uniform(-30, 30, (5000, 3))
+    later = [relocalizer.step(unknown, np.array([500.0, 500.0]), np.eye(4)) for _ in range(config.failures_to_lost + 5)]
+    assert LOST in [s.status for s in later] and later[-1].status == SEARCHING
+    assert relocalizer.match(np.array([500.0, 500.0]))[0] is None
+
+
+# --- end to end on simulated drives -----------------------------------------------------------------------
+
+
+class SimulatedLog:
+    """A session-k drive in memory (DriveLog protocol); GT in session 0's first-frame frame (the map's)."""
+
+    format = "sim"
+
+    def __init__(self, simulator, indices, map_origin, path):
+        self.simulator, self.indices, self.path = simulator, np.asarray(indices), Path(path)
+        self.gt_poses = inv(map_origin) @ simulator.poses[self.indices]
+
+    def __len__(self):
+        return len(self.indices)
+
+    def __getitem__(self, i):
+        return self.simulator.scan(int(self.indices[i]))
+
+
+@pytest.mark.slow
+def test_relocalization_end_to_end_with_kidnapping(tmp_path):
+    """Map 160 m of the town route from session 0's scans at their true poses (a perfect mapping run), then
+    localize session 1 (other lateral line, changed world): drive, be kidnapped 50 m ahead, recover."""
+    import open3d as o3d
+
+    from locnet.inference import load_fingerprinter
+    from slam.config import PipelineConfig
+    from slam.map_io import PriorMap
+    from slam.relocalization.pipeline import RelocalizationPipeline
+    from slam.sim.routes import load_route
+    from slam.sim.simulate import DriveSimulator
+
+    route = load_route("town").poses[:160]
+    session0, session1 = DriveSimulator(route, "vlp16", 0, seed=0), DriveSimulator(route, "vlp16", 1, seed=0)
+    origin = session0.poses[0]
+    fingerprinter = load_fingerprinter("fast-histogram")  # needs no trained weights
+    keyframes = np.arange(0, len(route), 2)
+    cloud, fingerprints = o3d.geometry.PointCloud(), []
+    for i in keyframes:
+        frame = session0.scan(int(i))
+        fingerprints.append(fingerprinter(frame))
+        world = transform_points(inv(origin) @ session0.poses[i], frame.points)
+        cloud += o3d.geometry.PointCloud(o3d.utility.Vector3dVector(world))
+    prior = PriorMap(
+        path=tmp_path / "map", manifest={}, keyframe_ids=np.arange(len(keyframes)),
+        keyframe_poses=inv(origin) @ session0.poses[keyframes], keyframe_stamps=keyframes * 0.1,
+        keyframe_frames=keyframes, fingerprints=np.array(fingerprints, np.float32),
+        map_cloud=np.asarray(cloud.voxel_down_sample(0.3).points), loops=[], fingerprint_method="fast-histogram",
+        weights_sha256=None,
+    )  # fmt: skip
+    log = SimulatedLog(session1, np.r_[20:60, 110:150], origin, tmp_path / "log")
+    config = PipelineConfig().finalize()
+    config.reloc.particles = 1000
+    result = RelocalizationPipeline(log, prior, config, fingerprinter, out=tmp_path / "reloc").run()
+
+    statuses = np.array(result.statuses)
+    errors = np.array([pose_error(g, p) for g, p in zip(log.gt_poses, result.poses)])
+    before, after = statuses[:40], statuses[40:]
+    assert CONVERGED in before and result.summary["distance_to_convergence_m"] < 25.0
+    assert LOST in after and CONVERGED in after, "the kidnapping was not noticed or not recovered"
+    recovered = 40 + int(np.flatnonzero(after == CONVERGED)[-1])
+    tracked = np.isin(statuses, [CONVERGED, TRACKING])
+    tracked[40 : 40 + int(np.flatnonzero(after == LOST)[0])] = False  # frames before 'lost' carry the old place
+    assert np.all(errors[tracked, 0] < 0.3) and np.all(np.degrees(errors[tracked, 1]) < 1.0)
+    assert np.all(errors[recovered:, 0] < 0.3)
+    for name in ("poses_kitti.txt", "poses_tum.txt", "status.csv", "summary.json", "config.yaml"):
+        assert (tmp_path / "reloc" / name).is_file()
+    rows = (tmp_path / "reloc" / "status.csv").read_text().splitlines()
+    assert rows[0].split(",")[:3] == ["frame", "stamp", "status"] and len(rows) == len(log) + 1
+    assert len(np.loadtxt(tmp_path / "reloc" / "poses_kitti.txt")) == len(log)

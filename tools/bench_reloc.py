@@ -1,0 +1,171 @@
+"""Relocalization benchmark on simulated drives of the real KITTI trajectories (paper Sec. IV-D).
+
+For each sequence: session 0 is simulated and mapped (``locnet-slam map`` when that command exists, else
+``--mapping ground-truth``: keyframes every 2 m at their true poses, a perfect-map upper bound), session 1 is
+simulated, and the relocalizer starts at ``--starts`` random frames, each run for ``--frames`` frames.
+Odometry deltas and fingerprints of session 1 are computed once and shared by all starts and by the
+top-1 / top-k variants. Prints per sequence and variant: success rate (converged, then within 1 m / 2 deg
+of the truth to the end), distance and time to convergence (median, p95), tracking share (< 0.1 m and
+< 0.2 deg), MCL ms per frame; writes the localization probability vs distance travelled curve (PNG).
+
+  .venv/bin/python tools/bench_reloc.py --sequences 00 05 --starts 50 --frames 80 --cache bench_cache
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from locnet.inference import DEFAULT_WEIGHTS, load_fingerprinter
+from slam.config import PipelineConfig
+from slam.datasets import open_drive_log
+from slam.map_io import PriorMap, load_prior_map
+from slam.odometry import Odometry
+from slam.relocalization.pipeline import CONVERGED, TRACKING, Relocalizer, ground_truth_in_map_frame
+from slam.sim.simulate import simulate_drive
+from slam.types import inv, pose_error, transform_points
+
+
+def simulated(cache: Path, sequence: str, session: int, sensor: str) -> Path:
+    out = cache / f"k{sequence}s{session}_{sensor}"
+    if not out.exists():
+        simulate_drive(f"kitti{sequence}", sensor, session, out, progress=True)
+    return out
+
+
+def ground_truth_map(log_path: Path, config: PipelineConfig, fingerprinter) -> PriorMap:
+    import open3d as o3d
+
+    log = open_drive_log(log_path, config.data)
+    keyframes = np.flatnonzero(_every(log.gt_poses, config.keyframes.distance))
+    cloud, fingerprints = o3d.geometry.PointCloud(), []
+    for i in keyframes:
+        frame = log[int(i)]
+        fingerprints.append(fingerprinter(frame))
+        part = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(transform_points(log.gt_poses[i], frame.points)))
+        cloud = (cloud + part.voxel_down_sample(config.map.map_voxel)).voxel_down_sample(config.map.map_voxel)
+    return PriorMap(
+        path=log_path, manifest={"created": {"input": str(log_path)}}, keyframe_ids=np.arange(len(keyframes)),
+        keyframe_poses=log.gt_poses[keyframes], keyframe_stamps=keyframes * 0.1, keyframe_frames=keyframes,
+        fingerprints=np.array(fingerprints, np.float32), map_cloud=np.asarray(cloud.points), loops=[],
+        fingerprint_method=fingerprinter.method, weights_sha256=fingerprinter.weights_sha256,
+    )  # fmt: skip
+
+
+def _every(poses: np.ndarray, distance: float) -> np.ndarray:
+    keep, last = np.zeros(len(poses), bool), None
+    for i, p in enumerate(poses[:, :3, 3]):
+        if last is None or np.linalg.norm(p - last) >= distance:
+            keep[i], last = True, p
+    return keep
+
+
+def session_inputs(log, config: PipelineConfig, fingerprinter):
+    """Per frame of the whole session: points (voxelized), fingerprint, odometry delta to the previous frame."""
+    odometry = Odometry(config.odometry, config.data)
+    frames = []
+    for i in range(len(log)):
+        frame = log[i]
+        odometry.register_frame(frame)
+        frames.append((frame.points, fingerprinter(frame), odometry.last_delta if i else np.eye(4)))
+    return frames
+
+
+def run_start(prior, inputs, gt, start, count, config, travelled):
+    relocalizer = Relocalizer(prior.keyframe_poses, prior.fingerprints, prior.map_cloud, config.reloc)
+    statuses, errors, mcl = [], [], []
+    for i in range(start, min(start + count, len(inputs))):
+        points, fingerprint, delta = inputs[i]
+        state = relocalizer.step(points, fingerprint, None if i == start else delta)
+        statuses.append(state.status)
+        errors.append(pose_error(gt[i], state.pose))
+        if state.mcl_seconds:
+            mcl.append(state.mcl_seconds)
+    statuses, errors = np.array(statuses), np.array(errors)
+    converged = np.flatnonzero(statuses == CONVERGED)
+    tracked = np.isin(statuses, [CONVERGED, TRACKING])
+    result = {"converged": bool(len(converged)), "mcl": mcl}
+    if len(converged):
+        c = int(converged[0])
+        after = errors[c:]
+        result["success"] = bool(np.all((after[:, 0] < 1.0) & (np.degrees(after[:, 1]) < 2.0)))
+        result["distance"] = float(travelled[start + c] - travelled[start])
+        result["frames"] = c
+        result["fine"] = float(np.mean((errors[tracked, 0] < 0.1) & (np.degrees(errors[tracked, 1]) < 0.2)))
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--sequences", nargs="+", default=["00", "02", "05", "06", "08"])
+    parser.add_argument("--starts", type=int, default=50)
+    parser.add_argument("--frames", type=int, default=80, help="frames per start")
+    parser.add_argument("--sensor", default="hdl64")
+    parser.add_argument("--session", type=int, default=1)
+    parser.add_argument("--top-k", nargs="+", type=int, default=[1, 3])
+    parser.add_argument("--mapping", choices=["pipeline", "ground-truth"], default="pipeline")
+    parser.add_argument("--cache", type=Path, default=Path("bench_cache"))
+    parser.add_argument("--plot", type=Path, default=Path("bench_reloc.png"))
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    config = PipelineConfig().finalize()
+    args.cache.mkdir(parents=True, exist_ok=True)
+    curves = {}
+    for sequence in args.sequences:
+        map_log = simulated(args.cache, sequence, 0, args.sensor)
+        query_log = simulated(args.cache, sequence, args.session, args.sensor)
+        if args.mapping == "pipeline":
+            map_dir = args.cache / f"map_k{sequence}_{args.sensor}"
+            if not map_dir.exists():
+                subprocess.run([str(Path(sys.executable).parent / "locnet-slam"), "map", str(map_log), "--out", str(map_dir)], check=True)
+            prior = load_prior_map(map_dir)
+            fingerprinter = load_fingerprinter(prior.fingerprint_method, None, config)
+        else:
+            fingerprinter = load_fingerprinter("locnet" if DEFAULT_WEIGHTS.is_file() else "fast-histogram", None, config)
+            prior = ground_truth_map(map_log, config, fingerprinter)
+        log = open_drive_log(query_log, config.data)
+        gt = ground_truth_in_map_frame(log, prior.manifest)
+        if gt is None:
+            raise SystemExit(f"{query_log}: no ground truth in the map frame (sim.json world_T_origin missing)")
+        started = time.perf_counter()
+        inputs = session_inputs(log, config, fingerprinter)
+        travelled = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1))]
+        print(f"kitti{sequence}: {len(log)} frames, {len(prior)} keyframes, inputs {time.perf_counter() - started:.0f} s")
+        starts = np.random.default_rng(args.seed).integers(0, max(len(log) - args.frames, 1), args.starts)
+        for k in args.top_k:
+            config.reloc.top_k = k
+            runs = [run_start(prior, inputs, gt, int(s), args.frames, config, travelled) for s in starts]
+            done = [r for r in runs if r["converged"]]
+            distances = np.array([r["distance"] for r in done]) if done else np.array([np.nan])
+            success20 = np.mean([r["converged"] and r["success"] and r["distance"] <= 20.0 for r in runs])
+            fine = np.mean([r["fine"] for r in done]) if done else float("nan")
+            mcl_ms = 1000 * np.mean(np.concatenate([r["mcl"] for r in runs]))
+            print(
+                f"  top-{k}: converged {len(done)}/{len(runs)}, success within 20 m {100 * success20:.0f} %, "
+                f"distance to convergence median {np.median(distances):.1f} m p95 {np.percentile(distances, 95):.1f} m, "
+                f"tracking < 0.1 m & 0.2 deg {100 * fine:.1f} %, MCL {mcl_ms:.2f} ms/frame ({config.reloc.particles} particles)"
+            )
+            curves[f"kitti{sequence} top-{k}"] = [r["distance"] if r["converged"] and r["success"] else np.inf for r in runs]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    grid = np.linspace(0, 50, 101)
+    for name, distances in curves.items():
+        plt.plot(grid, [np.mean(np.array(distances) <= g) for g in grid], label=name)
+    plt.xlabel("distance travelled (m)")
+    plt.ylabel("localization probability")
+    plt.legend()
+    plt.grid(True)
+    plt.savefig(args.plot, dpi=120)
+    print(f"wrote {args.plot}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Reproduces data/locnet_weights.pt: simulate the training drives (procedural worlds, never the evaluation
+# routes), then train LocNet on them. HDL-64 and VLP-16 drives train one set of weights: VLP-16 scans fill
+# rings 0-15 of the 64-row image (the rest stay zero), so the same network serves both sensors.
+# Usage: tools/train_weights.sh [WORK_DIR]   (default /tmp/locnet_train; ~2 MB per simulated scan)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+WORK="${1:-/tmp/locnet_train}"
+SLAM=".venv/bin/locnet-slam"
+mkdir -p "$WORK"
+DATA=()
+simulate() {  # route seed sensor session
+  local out="$WORK/p$2-$3-s$4"
+  [ -d "$out" ] || "$SLAM" simulate --route "procedural:$2" --seed "$2" --sensor "$3" --session "$4" --frames ::4 --out "$out"
+  DATA+=(--data "$out")
+}
+for seed in 11 12 13; do for session in 0 1; do simulate procedural "$seed" hdl64 "$session"; done; done
+for session in 0 1; do simulate procedural 14 vlp16 "$session"; done
+"$SLAM" train "${DATA[@]}" --out data/locnet_weights.pt   # writes data/locnet_weights.yaml (its config)
+rm -f data/locnet_weights.resume.pt   # optimizer state for --resume: not shipped
