@@ -15,7 +15,7 @@ Examples:
 
   locnet-slam info logs/k00s1
 
-  locnet-slam map logs/k00s0 --out maps/k00 --rerun save maps/k00.rrd
+  locnet-slam map logs/k00s0 --out maps/k00 --rerun save:maps/k00.rrd
 
   locnet-slam relocalize logs/k00s1 --map maps/k00 --out reloc/k00s1
 

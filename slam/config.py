@@ -135,7 +135,7 @@ class RelocConfig(_Section):
 
 class VizConfig(_Section):
     rerun: str = Field("off", description="off | spawn | save:PATH.rrd | PATH.rrd | connect[:ADDR]")
-    scan_every: int = Field(5, ge=1, description="log every n-th scan cloud (trajectories are logged every frame)")
+    scan_every: int = Field(5, ge=1, description="at most one scan cloud per n frames (trajectories are logged every frame)")
     max_scan_points: int = Field(20000, ge=1, description="scans are strided down to at most this many points")
     map_voxel: float = Field(1.0, gt=0, description="map clouds are voxel-downsampled to this size before logging (m)")
     max_map_points: int = Field(300000, ge=1, description="... then strided down to at most this many points")

@@ -94,7 +94,8 @@ def inv(T: np.ndarray) -> np.ndarray:
 
 
 def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    return points @ T[:3, :3].T + T[:3, 3]
+    # einsum, not matmul: OpenBLAS threads on a (N,3)x(3,3) product cost ~30x on a busy 2-core machine.
+    return np.einsum("ij,nj->ni", T[:3, :3], points) + T[:3, 3]
 
 
 def yaw_of(T: np.ndarray) -> float | np.ndarray:

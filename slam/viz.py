@@ -7,8 +7,10 @@ Entity tree (world frame is right-handed, z up, metres):
 
 - ``world/map``                         map cloud (voxel-downsampled, static: only the latest is kept)
 - ``world/scan``                        current scan in the world frame, coloured by ring (else height);
-                                        only every ``VizConfig.scan_every``-th scan is logged
-- ``world/trajectory/<name>``           line strips; names used: odometry, optimized, ground_truth, estimate
+                                        at most one per ``VizConfig.scan_every`` frames, strided to
+                                        ``max_scan_points``
+- ``world/trajectory/<name>``           line strips, e.g. odometry, optimized, ground_truth, estimate (a
+                                        prefix like ``slam/optimized`` keeps the leaf's colour)
 - ``world/keyframes``                   keyframe positions (points)
 - ``world/loops/accepted``              loop closures, one segment query -> match each (green)
 - ``world/loops/rejected``              rejected candidates (red)
@@ -18,18 +20,27 @@ Entity tree (world frame is right-handed, z up, metres):
 - ``plots/<name>``                      scalars, e.g. fingerprint_distance, particle_spread, error/position,
                                         error/heading
 
+Blueprint: the 3D view of ``world`` beside one time-series view per scalar, re-sent when a new scalar
+name first appears (past ``MAX_PLOT_VIEWS`` they share one view).
+
 Timelines: ``frame`` (sequence: the frame index) and ``time`` (the frame stamp: a timestamp when it
 looks like Unix epoch seconds, else a duration since the drive's start).
 """
 
 from __future__ import annotations
 
+import warnings
 import zlib
 from pathlib import Path
 
 import numpy as np
 
 from slam.config import VizConfig
+from slam.types import DataError
+
+
+class VisualizerError(DataError):
+    """A --rerun value that cannot be used (bad spec, no viewer to spawn): says what to use instead."""
 
 
 class Visualizer:
@@ -62,8 +73,8 @@ class Visualizer:
         self.close()
 
 
-# Plots that get their own time-series view in the default blueprint; the rest share one.
-PLOT_GROUPS = ("fingerprint_distance", "particle_spread", "error/position", "error/heading")
+# Scalars get a time-series view each, in order of first appearance; beyond this many they share one.
+MAX_PLOT_VIEWS = 6
 
 TRAJECTORY_COLORS = {
     "odometry": (255, 140, 0),
@@ -81,22 +92,20 @@ PRIMARY_COMPONENTS = ("positions", "strips", "vectors", "scalars", "translation"
 EPOCH_STAMP_THRESHOLD = 1e8
 
 
-def default_blueprint():
-    """The 3D world view on the left, one time-series view per plot group on the right."""
+def default_blueprint(plot_names: list[str] = ()):
+    """The 3D world view on the left; on the right one time-series view per plot (the overflow shares one)."""
     import rerun.blueprint as rrb
 
-    plots = [rrb.TimeSeriesView(origin=f"plots/{name}", name=name) for name in PLOT_GROUPS]
-    plots.append(
-        rrb.TimeSeriesView(
-            origin="plots",
-            contents=["+ $origin/**"] + [f"- plots/{name}/**" for name in PLOT_GROUPS],
-            name="other plots",
-        )
-    )
-    return rrb.Blueprint(
-        rrb.Horizontal(rrb.Spatial3DView(origin="world", name="world"), rrb.Vertical(*plots), column_shares=[3, 2]),
-        collapse_panels=False,
-    )
+    own, shared = list(plot_names[: MAX_PLOT_VIEWS - 1]), list(plot_names[MAX_PLOT_VIEWS - 1 :])
+    if len(shared) == 1:
+        own, shared = own + shared, []
+    plots = [rrb.TimeSeriesView(origin=f"plots/{name}", name=name) for name in own]
+    if shared:
+        plots.append(rrb.TimeSeriesView(origin="plots", contents=[f"+ plots/{name}" for name in shared], name="other plots"))
+    world = rrb.Spatial3DView(origin="world", name="world")
+    if not plots:
+        return rrb.Blueprint(world, collapse_panels=False)
+    return rrb.Blueprint(rrb.Horizontal(world, rrb.Vertical(*plots), column_shares=[3, 2]), collapse_panels=False)
 
 
 class RerunVisualizer(Visualizer):
@@ -107,23 +116,35 @@ class RerunVisualizer(Visualizer):
 
         self._rr = rr
         self.config = config or VizConfig()
-        self.sink, self.target = sink, target
         self.stream = rr.RecordingStream(app_id)
         if sink == "save":
             Path(target).parent.mkdir(parents=True, exist_ok=True)
             self.stream.save(target)
         elif sink == "spawn":
-            self.stream.spawn()
+            try:
+                self.stream.spawn()
+            except Exception as exc:  # rerun raises whatever its launcher hit (no viewer binary, no display)
+                raise VisualizerError(
+                    f"--rerun spawn: could not start the rerun viewer ({str(exc).strip().splitlines()[0][:160]}); "
+                    "on a headless machine use --rerun save:PATH.rrd"
+                ) from None
         elif sink == "connect":
             self.stream.connect_grpc(target)
         else:
             raise ValueError(f"unknown rerun sink {sink!r}")
-        self.stream.send_blueprint(default_blueprint(), make_active=True, make_default=True)
+        self._plot_names: list[str] = []
+        self._send_blueprint()
         self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self._frame_index: int | None = None
         self._scans_seen = 0
+        self._last_scan_frame: int | None = None
         self._epoch_stamps: bool | None = None
 
+    def _send_blueprint(self) -> None:
+        self.stream.send_blueprint(default_blueprint(self._plot_names), make_active=True, make_default=True)
+
     def set_frame(self, index: int, stamp: float) -> None:
+        self._frame_index = int(index)
         self.stream.set_time("frame", sequence=int(index))
         if self._epoch_stamps is None:  # decided once: a timeline keeps one kind of time
             self._epoch_stamps = float(stamp) > EPOCH_STAMP_THRESHOLD
@@ -133,9 +154,13 @@ class RerunVisualizer(Visualizer):
             self.stream.set_time("time", duration=float(stamp))
 
     def log_scan(self, points_world: np.ndarray, ring: np.ndarray | None = None) -> None:
+        # At most one scan per scan_every frames, counted on the frame timeline (or in calls without one), so
+        # callers that already thin their scans by frame index are not thinned twice.
         self._scans_seen += 1
-        if (self._scans_seen - 1) % self.config.scan_every:
+        frame = self._frame_index if self._frame_index is not None else self._scans_seen - 1
+        if self._last_scan_frame is not None and frame - self._last_scan_frame < self.config.scan_every:
             return
+        self._last_scan_frame = frame
         keep = _stride(len(points_world), self.config.max_scan_points)
         points = np.asarray(points_world)[keep]
         if ring is not None:
@@ -198,7 +223,7 @@ class RerunVisualizer(Visualizer):
 
     def log_particles(self, xy_yaw: np.ndarray, weights: np.ndarray) -> None:
         xy_yaw = np.asarray(xy_yaw, dtype=np.float64)
-        weights = np.asarray(weights, dtype=np.float64)
+        weights = np.nan_to_num(np.asarray(weights, dtype=np.float64), nan=0.0)  # a degenerate filter still draws
         heaviest = np.argsort(weights)[::-1][: self.config.max_particles]
         xy_yaw, weights = xy_yaw[heaviest], weights[heaviest]
         positions = np.column_stack([xy_yaw[:, :2], np.zeros(len(xy_yaw))])
@@ -219,10 +244,16 @@ class RerunVisualizer(Visualizer):
         )
 
     def log_scalar(self, name: str, value: float) -> None:
+        if name not in self._plot_names:
+            self._plot_names.append(name)
+            self._send_blueprint()
         self.stream.log(f"plots/{name}", self._rr.Scalars(float(value)))
 
     def close(self) -> None:
-        self.stream.flush()
+        try:
+            self.stream.flush()
+        except RuntimeError as exc:  # a viewer that never answered: the run's own results are unaffected
+            warnings.warn(f"rerun: recording not delivered ({exc})", RuntimeWarning, stacklevel=2)
         self.stream.disconnect()
 
 
@@ -239,7 +270,7 @@ def parse_spec(spec: str | None) -> tuple[str, str | None]:
             return sink, target
     if spec.endswith(".rrd"):
         return "save", spec
-    raise ValueError(f"bad --rerun value {spec!r}: expected off | spawn | save:PATH.rrd | PATH.rrd | connect[:HOST:PORT]")
+    raise VisualizerError(f"bad --rerun value {spec!r}: expected off | spawn | save:PATH.rrd | PATH.rrd | connect[:HOST:PORT]")
 
 
 def make_visualizer(spec: str = "off", app_id: str = "locnet-slam", config: VizConfig | None = None) -> Visualizer:
@@ -273,8 +304,9 @@ def _colormap(values: np.ndarray, name: str = "turbo") -> np.ndarray:
 
 
 def _name_color(name: str) -> tuple[int, int, int]:
-    if name in TRAJECTORY_COLORS:
-        return TRAJECTORY_COLORS[name]
+    leaf = name.rsplit("/", 1)[-1]  # "slam/ground_truth" is drawn like "ground_truth"
+    if leaf in TRAJECTORY_COLORS:
+        return TRAJECTORY_COLORS[leaf]
     from matplotlib import colormaps
 
     r, g, b, _ = colormaps["tab10"](zlib.crc32(name.encode()) % 10)  # stable colour per name across runs
@@ -302,7 +334,7 @@ def recording_summary(path: Path) -> dict[str, dict[str, int]]:
         if not primary or batch.num_rows == 0:
             continue
         frames = batch.column("frame").to_numpy() if "frame" in batch.schema.names else np.zeros(batch.num_rows)
-        row = int(np.argmax(frames))
+        row = len(frames) - 1 - int(np.argmax(frames[::-1]))  # the last row logged at the latest frame
         if entity not in latest_frame or frames[row] >= latest_frame[entity]:
             latest_frame[entity] = frames[row]
             values = batch.column(primary[0])[row].values

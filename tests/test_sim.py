@@ -13,7 +13,7 @@ from slam.datasets import open_drive_log
 from slam.datasets.base import FrameRange
 from slam.sim import DriveSimulator, World, get_sensor, load_route, simulate_drive
 from slam.sim.world import SESSION_CLASSES, TILE
-from slam.types import DataError, inv
+from slam.types import DataError
 
 KITTI_POSES = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti" / "poses" / "00.txt"
 

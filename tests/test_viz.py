@@ -92,14 +92,17 @@ def test_saved_recording_has_the_documented_entities(tmp_path):
 
     reader = RrdReader(str(path))
     assert reader.recordings()[0].application_id == "locnet-slam"
-    views = set()
-    for chunk in reader.stream(store=reader.blueprints()[0]):
-        batch = chunk.to_record_batch()
-        if "ViewBlueprint:class_identifier" in batch.schema.names:
-            kind = batch.column("ViewBlueprint:class_identifier").to_pylist()[-1][0]
-            views.add((kind, batch.column("ViewBlueprint:space_origin").to_pylist()[-1][0]))
-    assert ("3D", "world") in views
-    assert {("TimeSeries", "plots/fingerprint_distance"), ("TimeSeries", "plots/error/position")} <= views
+    # A blueprint is sent again whenever a new plot appears: the fullest one holds the world and both plots.
+    layouts = []
+    for blueprint in reader.blueprints():
+        views = set()
+        for chunk in reader.stream(store=blueprint):
+            batch = chunk.to_record_batch()
+            if "ViewBlueprint:class_identifier" in batch.schema.names:
+                kind = batch.column("ViewBlueprint:class_identifier").to_pylist()[-1][0]
+                views.add((kind, batch.column("ViewBlueprint:space_origin").to_pylist()[-1][0]))
+        layouts.append(views)
+    assert {("3D", "world"), ("TimeSeries", "plots/fingerprint_distance"), ("TimeSeries", "plots/error/position")} in layouts
     timelines = {name for chunk in reader.stream() if chunk.entity_path == "/world/scan" for name in chunk.timeline_names}
     assert {"frame", "time"} <= timelines
 
@@ -111,6 +114,15 @@ def test_scans_are_thinned_in_the_visualizer(tmp_path):
             viz.set_frame(i, 1.7e9 + i)  # epoch stamps: a ROS-bag-like log
             viz.log_scan(np.random.default_rng(i).uniform(-5, 5, (100, 3)))
     assert recording_summary(path)["world/scan"]["rows"] == 3  # scans 0, 2, 4
+
+
+def test_callers_that_thin_scans_themselves_are_not_thinned_twice(tmp_path):
+    path = tmp_path / "caller_thinned.rrd"
+    with make_visualizer(str(path), config=VizConfig(scan_every=5)) as viz:
+        for i in range(0, 15, 5):  # the caller already logs every 5th frame only
+            viz.set_frame(i, 0.1 * i)
+            viz.log_scan(np.random.default_rng(i).uniform(-5, 5, (100, 3)))
+    assert recording_summary(path)["world/scan"]["rows"] == 3
 
 
 def test_loop_set_that_empties_is_cleared(tmp_path):
@@ -175,7 +187,7 @@ def test_view_writes_a_recording_of_the_map(tmp_path, small_map):
     from slam.cli import app
 
     rrd = tmp_path / "view.rrd"
-    result = CliRunner().invoke(app, ["view", str(small_map), "--rerun", f"save:{rrd}", "--set", "viz.scan_every=2"])
+    result = CliRunner().invoke(app, ["view", str(small_map), "--rerun", f"save:{rrd}", "--set", "viz.scan_every=4"])
     assert result.exit_code == 0, result.output
     summary = recording_summary(rrd)
     assert summary["world/trajectory/optimized"]["rows"] == 1
@@ -183,7 +195,7 @@ def test_view_writes_a_recording_of_the_map(tmp_path, small_map):
     assert summary["world/loops/accepted"]["instances"] == 2
     assert summary["world/loops/rejected"]["instances"] == 1
     assert summary["world/pose/keyframe"]["rows"] == 6
-    assert summary["world/scan"]["rows"] == 3  # keyframe submaps 0, 2, 4
+    assert summary["world/scan"]["rows"] == 3  # keyframes at frames 0, 4, 8 (of 0, 2, ..., 10)
     assert summary["world/map"]["instances"] > 0
 
 

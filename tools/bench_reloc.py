@@ -28,7 +28,7 @@ from slam.map_io import PriorMap, load_prior_map
 from slam.odometry import Odometry
 from slam.relocalization.pipeline import CONVERGED, TRACKING, Relocalizer, ground_truth_in_map_frame
 from slam.sim.simulate import simulate_drive
-from slam.types import inv, pose_error, transform_points
+from slam.types import pose_error, transform_points
 
 
 def simulated(cache: Path, sequence: str, session: int, sensor: str) -> Path:

@@ -57,6 +57,8 @@ def command(
         total = len(selection.indices(len(loaded)))
     except ValueError as exc:
         fail(str(exc))
+    if out.exists() and not overwrite:
+        fail(f"{out}: already exists (pass --overwrite to replace it)")
     viz = make_visualizer(rerun, app_id="locnet-slam simulate", config=config.viz)
     counts: list[int] = []
     trajectory: list[np.ndarray] = []

@@ -133,9 +133,11 @@ class Relocalizer:
 def _sim_info(folder: Path | str | None) -> dict | None:
     if folder is None:
         return None
-    path = Path(folder)
-    path = path if path.suffix == ".json" else path / "sim.json"
-    if not path.is_file():
+    folder = Path(folder)
+    # A KITTI-layout log may be opened at its root or at sequences/XX: look up to the root.
+    candidates = [folder] if folder.suffix == ".json" else [p / "sim.json" for p in (folder, *folder.parents[:3])]
+    path = next((c for c in candidates if c.is_file()), None)
+    if path is None:
         return None
     try:
         return json.loads(path.read_text())

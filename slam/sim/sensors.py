@@ -22,7 +22,7 @@ class SensorProfile:
     max_range: float
     min_range: float = 0.9
     period: float = 0.1  # seconds per rotation (10 Hz)
-    range_noise: float = 0.02  # metres, 1 sigma
+    range_noise: float = 0.01  # metres, 1 sigma (1 cm fits KITTI's ring histograms better than 2 cm: tools/bench_sim.py)
     dropout: float = 0.02  # share of returns lost at random
     faint_dropout: float = 0.25  # extra loss of dark, far returns (scales with (range / max_range)^2 / reflectance)
 

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import open3d as o3d
+from rich.progress import track
 from scipy.spatial.transform import Rotation
 
 from slam import __version__
@@ -104,7 +105,8 @@ class DriveSimulator:
         sensor = self.sensor
         local = sensor.beam_directions  # (R, C, 3)
         rotations, origins = self._column_poses(index)
-        directions = np.einsum("cij,rcj->rci", rotations.astype(np.float32), local)
+        # per column: (R, 3) beams @ R_c^T, batched over columns
+        directions = np.matmul(local.transpose(1, 0, 2), rotations.astype(np.float32).transpose(0, 2, 1)).transpose(1, 0, 2)
         rays = np.concatenate([np.broadcast_to(origins.astype(np.float32), directions.shape), directions], axis=-1)
         rays = o3d.core.Tensor(np.ascontiguousarray(rays.reshape(-1, 6)))
         xy = self.poses[index, :2, 3]
@@ -124,7 +126,7 @@ class DriveSimulator:
             normals[closer] = moving["primitive_normals"].numpy()[closer]
             reflectance[closer] = dynamic.reflectance[0]
         flat = directions.reshape(-1, 3)
-        cos_incidence = np.einsum("ij,ij->i", normals, flat)
+        cos_incidence = (normals * flat).sum(axis=1)
         rng = np.random.default_rng([self.seed & 0xFFFFFFFF, self.session, index, 17])
         keep, ranges, intensity = measure(sensor, t_hit, cos_incidence, reflectance, rng)
         points = (local.reshape(-1, 3)[keep] * ranges[keep, None]).astype(np.float64)
@@ -169,6 +171,9 @@ def simulate_drive(
 ) -> Path:
     """Simulate ``route`` with ``sensor`` and write a KITTI sequence to ``out`` (atomically); returns ``out``.
 
+    Writes into ``OUT.tmp-*`` next to ``out`` and renames at the end: a failure leaves nothing behind.
+    ``progress`` shows a progress bar (the CLI draws its own through ``on_scan``).
+
     ``on_scan(i, frame, world_T_lidar)`` is called after each scan is written (progress, visualization).
     """
     out = Path(out)
@@ -192,7 +197,8 @@ def simulate_drive(
         (sequence / "fields").mkdir()
         (tmp / "poses").mkdir()
         started, points = time.perf_counter(), 0
-        for written, index in enumerate(indices):
+        steps = track(indices, description=f"simulating {route}", transient=True) if progress else indices
+        for written, index in enumerate(steps):
             frame = simulator.scan(int(index))
             cloud = np.column_stack([frame.points, frame.intensity]).astype(np.float32)
             cloud.tofile(sequence / "velodyne" / f"{written:06d}.bin")

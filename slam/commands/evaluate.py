@@ -1,0 +1,63 @@
+"""``locnet-slam evaluate``: the LocNet paper's place-recognition evaluation, LocNet against the baselines."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from slam.commands.common import ConfigOption, SetOption, console, fail, make_config, run_guarded
+from slam.config import save_config
+
+EPILOG = """
+Examples:
+
+  locnet-slam evaluate --out eval/     # Tables I and II, PR curves, Fig. 4, report.md (simulations cached)
+
+  locnet-slam evaluate --out eval_quick/ --set eval.sequences=[06] --set eval.frame_step=10
+
+  locnet-slam evaluate --out eval_w/ --weights my_weights.pt --cache /data/locnet-cache
+"""
+
+
+def command(
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder: report.md, tables.md, results.csv, *.png, config.yaml."),
+    weights: Optional[Path] = typer.Option(None, "--weights", help="LocNet weights (default: the shipped data/locnet_weights.pt)."),
+    cache: Optional[Path] = typer.Option(None, "--cache", help="Cache of simulated-drive descriptors (default ~/.cache/locnet-slam)."),
+    config_path: Optional[Path] = ConfigOption,
+    sets: Optional[list[str]] = SetOption,
+) -> None:
+    """F1max over exhaustive pair matching (Tables I, II), PR curves and localization probability (Fig. 4)."""
+    from locnet.evaluate import LABELS, Evaluation, write_outputs
+
+    config = make_config(config_path, sets)
+    try:
+        evaluation = run_guarded(Evaluation, config, weights, cache)
+    except ValueError as exc:
+        fail(str(exc))
+    started = time.perf_counter()
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TimeRemainingColumn(), console=console) as bar:  # fmt: skip
+
+        def on_stage(name: str):
+            task = bar.add_task(name, total=None)
+
+            def on_scan(done: int, total: int) -> None:
+                bar.update(task, completed=done, total=total)
+
+            return on_scan
+
+        result = evaluation.run(on_stage)
+    seconds = {"total": time.perf_counter() - started}
+    paths = write_outputs(result, config, out, seconds)
+    save_config(config, out)
+    columns = list(next(iter(result.table2.values())))
+    table = Table("method", *columns, title="F1max at p = 3 m")
+    for method, row in result.table2.items():
+        table.add_row(LABELS[method], *(f"{row[c]:.3f}" for c in columns))
+    console.print(table)
+    console.print(f"report {paths['report']} ({seconds['total']:.0f} s)")
