@@ -20,7 +20,7 @@ from locnet.config import ModelConfig, RepresentationConfig, TrainConfig
 from locnet.dataset import TrainingSet
 from locnet.losses import contrastive_loss
 from locnet.metrics import candidate_pairs, euclidean_pair_distances, pair_curve
-from locnet.model import LocNet, Siamese
+from locnet.model import LocNet
 from locnet.pairs import mine_pairs
 
 
@@ -64,7 +64,6 @@ class Trainer:
         self.val_pairs = self._pairs(self.val_mask, rng) if self.val_mask.any() else np.empty((0, 3), np.int64)
         self.images = torch.from_numpy(data.images)
         self.branch = LocNet(model, (representation.rings, representation.buckets))
-        self.siamese = Siamese(self.branch)
         self.optimizer = torch.optim.Adam(self.branch.parameters(), lr=train.learning_rate, weight_decay=train.weight_decay)
         self.epoch = 0
         self.history: list[dict] = []
@@ -81,38 +80,63 @@ class Trainer:
         self.optimizer.load_state_dict(torch.load(resume_path(path), weights_only=True)["optimizer"])
         self.epoch, self.history = checkpoint.epoch, checkpoint.history
 
-    def _loss(self, pairs: torch.Tensor) -> torch.Tensor:
-        distance = self.siamese(self.images[pairs[:, 0]], self.images[pairs[:, 1]])
-        return contrastive_loss(distance, pairs[:, 2], self.config.margin)
+    def _in_batch_negatives(self, scans: torch.Tensor, count: int, generator: torch.Generator) -> torch.Tensor:
+        """``count`` (a, b) rows of batch positions whose scans are negatives (far apart, or other worlds)."""
+        a, b = torch.triu_indices(len(scans), len(scans), 1)
+        idx = scans.numpy()
+        far = np.linalg.norm(self.data.positions[idx[a], :2] - self.data.positions[idx[b], :2], axis=1)
+        negative = (far > self.config.negative_radius) | (self.data.worlds[idx[a]] != self.data.worlds[idx[b]])
+        choice = torch.from_numpy(np.flatnonzero(negative))
+        choice = choice[torch.randperm(len(choice), generator=generator)[:count]]
+        return torch.stack([a[choice], b[choice]], dim=1)
 
     def train_epoch(self, on_batch: Callable[[], None] | None = None) -> float:
+        """One pass over the mined positive pairs.
+
+        A CPU budget measure: each step runs the network once on the 2P scans of P positive pairs and takes its
+        2.5 P negatives among the same scans (far apart or from other worlds), instead of passing every
+        negative pair's two scans through the network: ~3.5x fewer forward/backward passes for the same loss.
+        """
         self.branch.train()
         generator = torch.Generator().manual_seed(self.config.seed * 1000 + self.epoch)  # same seed -> same order
-        pairs = torch.from_numpy(self.train_pairs)[torch.randperm(len(self.train_pairs), generator=generator)]
+        positives = torch.from_numpy(self.train_pairs[self.train_pairs[:, 2] == 1, :2])
+        positives = positives[torch.randperm(len(positives), generator=generator)]
+        per_step = max(1, int(round(self.config.batch_size / (1.0 + self.config.negatives_per_positive))))
         total = 0.0
-        for batch in pairs.split(self.config.batch_size):
-            loss = self._loss(batch)
+        steps = positives.split(per_step)
+        for batch in steps:
+            scans = batch.reshape(-1)
+            negatives = self._in_batch_negatives(scans, int(round(self.config.negatives_per_positive * len(batch))), generator)
+            fingerprints = self.branch(self.images[scans])
+            first = torch.cat([torch.arange(0, len(scans), 2), negatives[:, 0]])
+            second = torch.cat([torch.arange(1, len(scans), 2), negatives[:, 1]])
+            similar = torch.cat([torch.ones(len(batch)), torch.zeros(len(negatives))])
+            distance = torch.linalg.vector_norm(fingerprints[first] - fingerprints[second], dim=1)
+            loss = contrastive_loss(distance, similar, self.config.margin)
             self.optimizer.zero_grad()
             loss.backward()
             self.optimizer.step()
-            total += float(loss) * len(batch)
+            total += loss.item()
             if on_batch:
                 on_batch()
         self.epoch += 1
-        return total / len(pairs)
+        return total / len(steps)
 
     @torch.no_grad()
     def validate(self) -> tuple[float, float, float]:
-        """Validation loss, F1max at positive_radius, and the fingerprint distance at that F1max."""
+        """Validation loss (mined pairs), F1max at positive_radius, and the fingerprint distance at that F1max."""
         if not len(self.val_pairs):
             return float("nan"), float("nan"), float("nan")
         self.branch.eval()
-        pairs = torch.from_numpy(self.val_pairs)
-        loss = sum(float(self._loss(b)) * len(b) for b in pairs.split(1024)) / len(pairs)
         members = np.flatnonzero(self.val_mask)
-        fingerprints = torch.cat([self.branch(self.images[b]) for b in torch.from_numpy(members).split(1024)]).numpy()
+        fingerprints = torch.cat([self.branch(self.images[b]) for b in torch.from_numpy(members).split(256)])
+        row = np.full(len(self.data), -1)
+        row[members] = np.arange(len(members))
+        pairs = torch.from_numpy(self.val_pairs)
+        distance = torch.linalg.vector_norm(fingerprints[row[pairs[:, 0]]] - fingerprints[row[pairs[:, 1]]], dim=1)
+        loss = float(contrastive_loss(distance, pairs[:, 2], self.config.margin))
         i, j = candidate_pairs(self.data.stamps[members], self.data.logs[members], self.exclude_window_s)
-        curve = pair_curve(euclidean_pair_distances(fingerprints, i, j), self.data.positions[members], i, j,
+        curve = pair_curve(euclidean_pair_distances(fingerprints.numpy(), i, j), self.data.positions[members], i, j,
                            self.config.positive_radius)  # fmt: skip
         return loss, curve.f1max, curve.best_threshold
 
@@ -135,4 +159,5 @@ class Trainer:
 
     @property
     def batches_per_epoch(self) -> int:
-        return -(-len(self.train_pairs) // self.config.batch_size)
+        per_step = max(1, int(round(self.config.batch_size / (1.0 + self.config.negatives_per_positive))))
+        return -(-int(self.train_pairs[:, 2].sum()) // per_step)

@@ -72,6 +72,7 @@ class VerificationConfig(_Section):
     icp_iterations: int = 20
     max_correspondence: float = Field(0.5, description="correspondence radius of the final ICP pass and of fitness (m)")
     normal_radius: float = Field(1.5, description="neighbourhood radius of the submap normals (m)")
+    ground_threshold: float = Field(0.2, description="points this close to the dominant horizontal plane are ground (m)")
     min_fitness: float = Field(0.5, description="share of query points with a correspondence after ICP")
     max_rmse: float = Field(0.3, description="inlier RMSE gate (metres)")
     max_odometry_disagreement: float = Field(

@@ -3,15 +3,17 @@
 LocNet fingerprints are rotation invariant, so a candidate says nothing about the relative heading
 (a revisit may even drive the other way). Verification therefore:
 
-1. coarse yaw search: the query submap is turned in ``yaw_steps`` steps about z; each yaw is scored by
-   the share of query points within ``coarse_radius`` of a match point (one scipy kd-tree, built once);
+1. coarse yaw search: the query submap's structure (ground removed) is turned in ``yaw_steps`` steps
+   about z; each yaw is scored by the share of its points within ``coarse_radius`` of a match structure
+   point (one scipy kd-tree, built once);
 2. refines the best ``yaw_hypotheses`` yaws with Open3D ICP (point-to-plane or generalized ICP), first
    at ``coarse_radius`` then at ``max_correspondence``, and keeps the best fitness;
 3. accepts only when every gate passes (the first that fails is the ``reason``):
    - the registration moved the query by at most ``max_loop_offset`` (farther lies outside what a
      search started at zero offset can find reliably; candidates that odometry already places farther
      apart than this plus the drift allowance below are rejected before any ICP);
-   - fitness >= ``min_fitness``: share of query points with a match point within ``max_correspondence``;
+   - fitness >= ``min_fitness``: share of the query's structure points (its ground plane removed: ground
+     overlaps under any wrong offset along the road) with a match point within ``max_correspondence``;
    - inlier RMSE <= ``max_rmse``;
    - odometry consistency: the loop's correction to odometry (the distance between the relative pose
      odometry predicts and the one ICP found) is at most ``max_odometry_disagreement`` times the distance
@@ -46,7 +48,7 @@ class LoopVerifier:
             self._estimation = reg.TransformationEstimationPointToPlane()
 
     def coarse_yaws(self, query: np.ndarray, match: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Yaw hypotheses (radians, best first) and their overlap scores."""
+        """Yaw hypotheses (radians, best first) and their overlap scores, on structure (non-ground) points."""
         c = self.config
         rng = np.random.default_rng(0)  # a fixed subsample: verification must be repeatable
         sample = query[rng.choice(len(query), size=min(len(query), c.coarse_samples), replace=False)]
@@ -59,28 +61,44 @@ class LoopVerifier:
         order = np.argsort(-scores)
         return yaws[order], scores[order]
 
+    def structure(self, points: np.ndarray) -> np.ndarray:
+        """The submap without its ground plane: ground overlaps at any yaw and any offset along the road,
+        so it would inflate both the yaw score and the fitness of a wrong alignment."""
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+        o3d.utility.random.seed(0)  # RANSAC: the same submaps must give the same verdict
+        plane, inliers = cloud.segment_plane(self.config.ground_threshold, 3, 100)
+        if abs(plane[2]) < 0.9:  # no roughly horizontal dominant plane: nothing to remove
+            return np.asarray(points, dtype=np.float64)
+        keep = np.ones(len(points), bool)
+        keep[inliers] = False
+        return np.asarray(points, dtype=np.float64)[keep]
+
     def register(self, query: np.ndarray, match: np.ndarray) -> tuple[np.ndarray, float, float, float]:
-        """match_T_query, fitness, inlier RMSE and the coarse yaw it started from."""
+        """match_T_query, fitness and inlier RMSE (of the query's structure points), and the start yaw."""
         c = self.config
         source = _cloud(query, c.normal_radius)
         coarse_source = source.voxel_down_sample(c.coarse_radius / 2)  # the wide first pass needs few points
         target = _cloud(match, c.normal_radius)
-        yaws, _ = self.coarse_yaws(query, match)
+        query_structure = self.structure(query)
+        structure_source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(query_structure))
+        yaws, _ = self.coarse_yaws(query_structure, self.structure(match))
         criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-4, relative_rmse=1e-4, max_iteration=c.icp_iterations)
         best = None
         for yaw in yaws[: c.yaw_hypotheses]:
             coarse = reg.registration_icp(
                 coarse_source, target, c.coarse_radius, se2_to_se3(0, 0, yaw), self._estimation, criteria
             )
+            # The ICP uses every point (the ground pins height, roll and pitch); the score only structure.
             result = reg.registration_icp(
                 source, target, c.max_correspondence, coarse.transformation, self._estimation, criteria
             )
-            if best is None or result.fitness > best[0].fitness:
-                best = (result, yaw)
-            if result.fitness >= c.min_fitness:  # hypotheses come best first: a passing one ends the search
+            score = reg.evaluate_registration(structure_source, target, c.max_correspondence, result.transformation)
+            if best is None or score.fitness > best[1].fitness:
+                best = (result, score, yaw)
+            if score.fitness >= c.min_fitness:  # hypotheses come best first: a passing one ends the search
                 break
-        result, yaw = best
-        return np.array(result.transformation), float(result.fitness), float(result.inlier_rmse), float(yaw)
+        result, score, yaw = best
+        return np.array(result.transformation), float(score.fitness), float(score.inlier_rmse), float(yaw)
 
     def verify(
         self,
