@@ -20,11 +20,15 @@ class RepresentationConfig(_Section):
 
 
 class ModelConfig(_Section):
-    """Siamese branch: conv 5x5x50 -> pool 2 -> conv 5x5x100 -> pool 2 -> FC -> fingerprint."""
+    """Siamese branch: conv 5x5 -> pool 2 -> conv 5x5 -> pool 2 -> FC -> fingerprint.
+
+    The authors used 50 and 100 channels; the defaults are 16 and 32 so that training fits a 2-core CPU budget
+    (~6x fewer multiply-adds, measured: 8.1 s vs 46 s per 512-image training step). Set 50/100 for the paper's.
+    """
 
     fingerprint_dim: int = Field(20, description="d: fingerprint dimension")
-    conv1_channels: int = 50
-    conv2_channels: int = 100
+    conv1_channels: int = Field(16, description="the paper: 50")
+    conv2_channels: int = Field(32, description="the paper: 100")
     hidden: int = Field(0, description="optional hidden FC width before the fingerprint (0: none)")
 
 
@@ -34,7 +38,7 @@ class TrainConfig(_Section):
     negative_radius: float = Field(20.0, description="pairs farther than this (metres) are negatives")
     negatives_per_positive: float = Field(2.5, description="the paper's ~1:2.5 positive:negative ratio")
     max_positives: int = Field(11000, description="positive pairs kept at most (the paper: 11000)")
-    epochs: int = 12
+    epochs: int = Field(3, description="passes over the mined positive pairs")
     batch_size: int = 256
     learning_rate: float = 1e-3
     weight_decay: float = 1e-5

@@ -17,7 +17,7 @@ SMALL_MODEL = ModelConfig(fingerprint_dim=8, conv1_channels=4, conv2_channels=8)
 
 
 def test_paper_branch_shapes_and_size():
-    model = LocNet(ModelConfig(), (64, 80))
+    model = LocNet(ModelConfig(conv1_channels=50, conv2_channels=100), (64, 80))
     out = model(torch.zeros(3, 64, 80))
     assert out.shape == (3, 20)
     size_mb = sum(p.numel() for p in model.parameters()) * 4 / 1e6
