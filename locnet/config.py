@@ -30,6 +30,9 @@ class ModelConfig(_Section):
     conv1_channels: int = Field(16, description="the paper: 50")
     conv2_channels: int = Field(32, description="the paper: 100")
     hidden: int = Field(0, description="optional hidden FC width before the fingerprint (0: none)")
+    input_scale: float = Field(
+        100.0, description="images are multiplied by this first: bucket shares are ~0.01, O(1) inputs learn faster"
+    )
 
 
 class TrainConfig(_Section):
@@ -38,7 +41,7 @@ class TrainConfig(_Section):
     negative_radius: float = Field(20.0, description="pairs farther than this (metres) are negatives")
     negatives_per_positive: float = Field(2.5, description="the paper's ~1:2.5 positive:negative ratio")
     max_positives: int = Field(11000, description="positive pairs kept at most (the paper: 11000)")
-    epochs: int = Field(3, description="passes over the mined positive pairs")
+    epochs: int = Field(8, description="passes over the mined positive pairs")
     batch_size: int = 256
     learning_rate: float = 1e-3
     weight_decay: float = 1e-5

@@ -14,6 +14,7 @@ class LocNet(nn.Module):
     def __init__(self, config: ModelConfig, input_shape: tuple[int, int]):
         super().__init__()
         self.input_shape = tuple(input_shape)
+        self.input_scale = config.input_scale
         c1, c2 = config.conv1_channels, config.conv2_channels
         self.features = nn.Sequential(
             nn.Conv2d(1, c1, 5), nn.ReLU(), nn.MaxPool2d(2),
@@ -33,7 +34,7 @@ class LocNet(nn.Module):
         """(n, N, b) or (n, 1, N, b) images -> (n, d) fingerprints."""
         if images.dim() == 3:
             images = images.unsqueeze(1)
-        return self.head(self.features(images))
+        return self.head(self.features(images * self.input_scale))
 
 
 class Siamese(nn.Module):

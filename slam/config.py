@@ -61,6 +61,8 @@ class LoopConfig(_Section):
     )
     top_k: int = 5
     max_fingerprint_distance: float | None = Field(None, description="None: taken from the weights' calibration")
+    max_verifications: int = Field(3, description="candidates ICP-verified per keyframe, nearest fingerprints first")
+    min_loop_interval: int = Field(3, description="after an accepted loop, this many keyframes pass before the next search")
 
 
 class VerificationConfig(_Section):
@@ -80,6 +82,10 @@ class VerificationConfig(_Section):
     )
     odometry_slack: float = Field(2.0, description="... plus this much (metres)")
     max_loop_offset: float = Field(10.0, description="a loop's registered offset between the two keyframes may not exceed this (m)")
+    stability_shift: float = Field(1.5, description="ICP is restarted from the result shifted this far in 4 directions (m)")
+    stability_yaw_deg: float = Field(10.0, description="... and turned by +- this (deg)")
+    stability_tolerance: float = Field(0.2, description="every restart must end within this of the result (m) ...")
+    stability_tolerance_deg: float = Field(1.0, description="... and this (deg)")
 
 
 class GraphConfig(_Section):

@@ -86,6 +86,7 @@ class MappingPipeline:
         self.graph = PoseGraph(config.graph)
         self.keyframes: list[Keyframe] = []
         self.keyframe_travel: list[float] = []
+        self.last_loop_keyframe = -(10**9)
         self.loops: list[LoopClosure] = []
         self.odometry_poses: list[np.ndarray] = []
         self.stamps: list[float] = []  # NaN for skipped frames
@@ -169,11 +170,15 @@ class MappingPipeline:
         return keyframe
 
     def _close_loops(self, keyframe: Keyframe) -> list[LoopClosure]:
-        """Verify candidates nearest first; the first accepted one becomes a loop factor."""
+        """Verify up to ``max_verifications`` candidates nearest first; the first accepted one becomes a
+        loop factor. Right after a loop, the next keyframes add little: searching resumes after
+        ``min_loop_interval`` keyframes (verification is the costly stage)."""
         with self._timed("loop search"):
             candidates = self.detector.add(keyframe.fingerprint, self.travelled)
+        if keyframe.id - self.last_loop_keyframe < self.config.loops.min_loop_interval:
+            return []
         closures = []
-        for candidate in candidates:
+        for candidate in candidates[: self.config.loops.max_verifications]:
             match = self.keyframes[candidate.match]
             # The graph's current estimate already holds earlier loops: only drift since then should remain.
             predicted = inv(self.graph.pose(match.id)) @ self.graph.pose(keyframe.id)
@@ -183,6 +188,7 @@ class MappingPipeline:
             closures.append(closure)
             if closure.accepted:
                 self.graph.add_loop(closure.query, closure.match, closure.match_T_query)
+                self.last_loop_keyframe = keyframe.id
                 break
         self.loops.extend(closures)
         return closures

@@ -18,7 +18,13 @@ LocNet fingerprints are rotation invariant, so a candidate says nothing about th
    - odometry consistency: the loop's correction to odometry (the distance between the relative pose
      odometry predicts and the one ICP found) is at most ``max_odometry_disagreement`` times the distance
      travelled since the match, plus ``odometry_slack`` (odometry drift grows with travel; far beyond
-     that the match is more likely a look-alike place than drift).
+     that the match is more likely a look-alike place than drift);
+   - stability: ICP restarted from the result shifted by ``stability_shift`` metres (forward, back,
+     left, right) and turned by +-``stability_yaw_deg`` must come back to it within
+     ``stability_tolerance`` m / ``stability_tolerance_deg``. Fitness and RMSE cannot see a corridor or
+     a row of look-alike facades: there ICP stops wherever it starts along the unconstrained direction,
+     with a good fitness. These wrong-but-tight loops (0.5-3 m off) are what the simulated revisits
+     produced; a well-constrained match has one basin and passes.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from slam.config import VerificationConfig
-from slam.types import LoopCandidate, LoopClosure, inv, se2_to_se3, transform_points
+from slam.types import LoopCandidate, LoopClosure, inv, pose_error, se2_to_se3, transform_points
 
 reg = o3d.pipelines.registration
 
@@ -100,6 +106,26 @@ class LoopVerifier:
         result, score, yaw = best
         return np.array(result.transformation), float(score.fitness), float(score.inlier_rmse), float(yaw)
 
+    def instability(self, query: np.ndarray, match: np.ndarray, match_T_query: np.ndarray) -> tuple[float, float]:
+        """Largest (metres, degrees) by which ICP restarted from perturbed starts misses ``match_T_query``."""
+        c = self.config
+        source, target = _cloud(query, c.normal_radius), _cloud(match, c.normal_radius)
+        criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=2 * c.icp_iterations)
+        d, turn = c.stability_shift, np.radians(c.stability_yaw_deg)
+        # Shifts in the match frame, yaw about the query's own origin.
+        starts = [se2_to_se3(x, y, 0) @ match_T_query for x, y in ((d, 0), (-d, 0), (0, d), (0, -d))]
+        starts += [match_T_query @ se2_to_se3(0, 0, a) for a in (turn, -turn)]
+        worst_t = worst_r = 0.0
+        for start in starts:
+            # The same two passes as register(): wide first so a shifted start can reach the basin.
+            coarse = reg.registration_icp(source, target, c.coarse_radius, start, self._estimation, criteria)
+            fine = reg.registration_icp(source, target, c.max_correspondence, coarse.transformation, self._estimation, criteria)
+            t, r = pose_error(match_T_query, np.array(fine.transformation))
+            worst_t, worst_r = max(worst_t, t), max(worst_r, float(np.degrees(r)))
+            if worst_t > c.stability_tolerance or worst_r > c.stability_tolerance_deg:
+                break  # one escape is enough to reject
+        return worst_t, worst_r
+
     def verify(
         self,
         candidate: LoopCandidate,
@@ -132,6 +158,11 @@ class LoopVerifier:
             reason = f"correction {correction:.1f} m > {allowed:.1f} m allowed after {travelled:.0f} m of travel"
         else:
             reason = "accepted"
+        spread = (np.nan, np.nan)
+        if reason == "accepted":  # the costly gate last, only for loops that passed all others
+            spread = self.instability(query_submap, match_submap, match_T_query)
+            if spread[0] > c.stability_tolerance or spread[1] > c.stability_tolerance_deg:
+                reason = f"unstable: ICP from perturbed starts ends {spread[0]:.2f} m / {spread[1]:.1f} deg away"
         return LoopClosure(
             query=candidate.query,
             match=candidate.match,
@@ -141,5 +172,5 @@ class LoopVerifier:
             rmse=rmse,
             accepted=reason == "accepted",
             reason=reason,
-            extra={"coarse_yaw": yaw, "correction": correction, "travelled": travelled},
+            extra={"coarse_yaw": yaw, "correction": correction, "travelled": travelled, "instability_m": spread[0], "instability_deg": spread[1]},
         )
