@@ -173,4 +173,4 @@ def test_town_route_revisits_in_both_directions(town):
     later = (j - i) * 4 > 100
     turn = np.abs(np.angle(np.exp(1j * (heading[::4][i] - heading[::4][j]))))[later]
     assert (turn < 0.3).any() and (turn > 2.8).any()  # same-direction and opposite-direction revisits
-    assert 1000 < town.length < 1600
+    assert 1000 < town.length < 1800

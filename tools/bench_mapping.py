@@ -55,12 +55,21 @@ def odometry_only(log, config) -> tuple[np.ndarray, float]:
     return poses, len(log) / (time.perf_counter() - started)
 
 
-def kiss_slam_status() -> str:
+def kiss_slam(log) -> tuple[np.ndarray, float, int] | str:
+    """KISS-SLAM's own pipeline (its defaults, its deskew) on the same frames: poses, Hz, closures; or why not."""
     try:
-        import kiss_slam  # noqa: F401
-    except ImportError:
-        return "not installed (pip install 'locnet-slam[peers]')"
-    return "installed, not run by this bench yet"
+        from kiss_slam.config.config import load_config as kiss_slam_config
+        from kiss_slam.slam import KissSLAM
+    except ImportError as exc:
+        return f"not run: {exc} (pip install 'locnet-slam[peers]')"
+    slam = KissSLAM(kiss_slam_config(None))
+    started = time.perf_counter()
+    for i in range(len(log)):
+        frame = log[i]
+        slam.process_scan(frame.points, frame.times if frame.times is not None else np.array([]))
+    slam.generate_new_node()  # closes the last local map (as its pipeline does at the end)
+    poses = np.stack(slam.poses)[: len(log)]
+    return poses, len(log) / (time.perf_counter() - started), len(slam.get_closures())
 
 
 def trajectory_figures(gt, poses) -> tuple[float, float | None]:
@@ -100,7 +109,15 @@ def main() -> None:
             f"| {route} | {len(log)} ({frames}) | locnet-slam ({args.method}) | {ate:.2f} | "
             f"{drift if drift is None else f'{drift:.2f}'} | {accepted} | {precision} | {result.hz:.1f} |"
         )
-        rows.append(f"| {route} | {len(log)} | KISS-SLAM | {kiss_slam_status()} | | | | |")
+        peer = kiss_slam(log)
+        if isinstance(peer, str):
+            rows.append(f"| {route} | {len(log)} | KISS-SLAM | {peer} | | | | |")
+        else:
+            ate, drift = trajectory_figures(log.gt_poses, peer[0])
+            rows.append(
+                f"| {route} | {len(log)} ({frames}) | KISS-SLAM 0.0.2 (defaults) | {ate:.2f} | "
+                f"{drift if drift is None else f'{drift:.2f}'} | {peer[2]} | n/a | {peer[1]:.1f} |"
+            )
         print("\n".join(rows[-3:]), flush=True)
     table = "\n".join(rows)
     OUTPUT.mkdir(exist_ok=True)

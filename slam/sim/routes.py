@@ -1,8 +1,8 @@
 """Routes the simulator drives: (T, 4, 4) ``world_T_lidar`` poses plus stamps.
 
-- ``town``: a built-in ~1.4 km drive through a small town, 1 m per frame (10 m/s at 10 Hz). It loops a block,
-  revisits the loop's west street in the opposite direction, explores a second block and finally re-drives
-  the first street in the original direction.
+- ``town``: a built-in ~1.65 km drive through a small town, 1 m per frame (10 m/s at 10 Hz), without U-turns. It
+  loops a block, explores a second block, re-drives part of the first block's north street in the opposite
+  direction, cuts through the block and re-drives the end of the first street in the same direction.
 - ``procedural:<seed>``: training drives, a random walk (no U-turns) over a jittered, rotated street graph
   with missing links; walks on such small graphs revisit streets in both directions.
 - ``kitti00 kitti02 kitti05 kitti06 kitti08``: the real KITTI ground-truth trajectories (camera poses turned
@@ -75,11 +75,12 @@ def load_route(name: str, frame_spacing: float = 0.0) -> Route:
 
 # --- built-in routes ----------------------------------------------------------------------------------
 
+# No U-turns: a 180-degree turn within a few metres is not how cars drive and breaks scan matching.
 _TOWN_WAYPOINTS = np.array(
     [(0, 0), (220, 0), (220, 160), (0, 160), (0, 0),  # block loop, counter-clockwise
-     (0, 160),  # west street again, opposite direction
-     (-170, 160), (-170, 10), (-60, -40), (0, 0),  # second block (one diagonal street)
-     (150, 0)],  # first street again, same direction
+     (-60, -40), (-170, 10), (-170, 160),  # second block (one diagonal street)
+     (0, 160), (120, 160),  # part of the block's north street again, opposite direction
+     (120, 0), (220, 0)],  # a cross street, then the end of the first street again, same direction
     dtype=float,
 )  # fmt: skip
 
