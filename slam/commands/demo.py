@@ -36,6 +36,7 @@ def _progress(label: str) -> Progress:
 def _simulate(session: int, sensor: str, step: int, seed: int, out: Path) -> Path:
     """Simulate one town session; reuse an existing log made with the same settings."""
     from slam.datasets.base import FrameRange
+    from slam.sim.routes import load_route
     from slam.sim.simulate import simulate_drive
 
     wanted = {"route": "town", "sensor": sensor, "session": session, "seed": seed}
@@ -46,7 +47,7 @@ def _simulate(session: int, sensor: str, step: int, seed: int, out: Path) -> Pat
             console.print(f"reusing simulated log {out}")
             return out
     with _progress(f"simulating town session {session}") as bar:
-        task = bar.add_task("scans", total=None)
+        task = bar.add_task("scans", total=len(FrameRange(None, None, step).indices(len(load_route("town")))))
         simulate_drive(
             "town", sensor, session, out, frames=FrameRange(None, None, step), seed=seed, progress=False,
             overwrite=True, on_scan=lambda i, frame, pose: bar.advance(task),

@@ -93,3 +93,6 @@ def command(
         result = run_guarded(pipeline.run)
     visualizer.close()
     console.print(summary_table(result, out))
+    from slam.run_reports import write_mapping_report
+
+    console.print(f"report: {write_mapping_report(out, result, log.gt_poses)}")

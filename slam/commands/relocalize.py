@@ -97,6 +97,9 @@ def command(
         result = run_guarded(pipeline.run)
     visualizer.close()
     console.print(summary_table(result.summary, out))
+    from slam.run_reports import write_reloc_report
+
+    console.print(f"report: {write_reloc_report(out, result)}")
     if not result.localized:
         console.print(
             "[yellow]cannot localize:[/] the particles never converged"

@@ -26,7 +26,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from slam.config import PipelineConfig, RelocConfig, save_config
-from slam.datasets.base import DriveLog
+from slam.datasets.base import DriveLog, FrameRange
 from slam.datasets.scans import iter_frames
 from slam.odometry import Odometry
 from slam.relocalization.mcl import ParticleFilter
@@ -148,26 +148,62 @@ def _sim_info(folder: Path | str | None) -> dict | None:
 def map_source_path(manifest: dict) -> Path | None:
     """The drive log the map was built from, as recorded in the manifest's creation info."""
     created = manifest.get("created", {})
-    source = created.get("input") or created.get("log") or created.get("source")
+    source = created.get("input_path") or created.get("input") or created.get("log") or created.get("source")
     return None if source is None else Path(source)
 
 
-def ground_truth_in_map_frame(log: DriveLog, manifest: dict) -> np.ndarray | None:
+def _map_T_world(manifest: dict, map_first_pose: np.ndarray | None) -> np.ndarray | None:
+    """The map frame from the world: the map's first input frame, placed by the source log's own GT.
+
+    A map built from ``--frames A:B`` starts at the source log's frame A, not at its origin; the mapping
+    pipeline's first pose (``map_first_pose``, identity when unknown) relates that frame to the map frame.
+    """
+    source = map_source_path(manifest)
+    mapped = _sim_info(source)
+    if mapped is None or "world_T_origin" not in mapped:
+        return None
+    world_T_first = np.asarray(mapped["world_T_origin"], float)
+    selection = manifest.get("created", {}).get("frame_range")
+    if selection and FrameRange.parse(selection).start not in (None, 0):
+        from slam.datasets import open_drive_log  # the source log's GT places the map's first frame
+
+        try:
+            source_gt = open_drive_log(source).gt_poses
+        except (DataError, OSError):
+            return None
+        if source_gt is None:
+            return None
+        world_T_first = world_T_first @ source_gt[FrameRange.parse(selection).indices(len(source_gt))[0]]
+    first = np.eye(4) if map_first_pose is None else np.asarray(map_first_pose, float)
+    return first @ inv(world_T_first)
+
+
+def ground_truth_in_map_frame(
+    log: DriveLog, manifest: dict, map_first_pose: np.ndarray | None = None
+) -> np.ndarray | None:
     """The query log's GT (N,4,4) expressed in the map's frame, or None when it cannot be known.
 
-    Simulated logs store GT relative to their own first frame plus ``world_T_origin`` in sim.json, and the
-    map's frame is its mapping log's first frame: map_T_query = inv(world_T_origin_map) @ world_T_origin_query.
+    Simulated logs store GT relative to their own first frame plus ``world_T_origin`` in sim.json; the map's
+    frame is its mapping log's first mapped frame: map_T_query = map_T_world @ world_T_origin_query.
     """
     if log.gt_poses is None:
         return None
-    query, mapped = _sim_info(log.path), _sim_info(map_source_path(manifest))
-    if query is None or mapped is None or "world_T_origin" not in query or "world_T_origin" not in mapped:
+    query = _sim_info(log.path)
+    map_T_world = _map_T_world(manifest, map_first_pose)
+    if query is None or map_T_world is None or "world_T_origin" not in query:
         return None
-    map_T_query = inv(np.asarray(mapped["world_T_origin"], float)) @ np.asarray(query["world_T_origin"], float)
-    return map_T_query @ np.asarray(log.gt_poses, float)
+    return map_T_world @ np.asarray(query["world_T_origin"], float) @ np.asarray(log.gt_poses, float)
 
 
 # --- the pipeline ---------------------------------------------------------------------------------------
+
+
+def _first_pose(prior_map) -> np.ndarray | None:
+    """The map's pose of its first input frame (None: a map without per-frame poses, e.g. built in memory)."""
+    try:
+        return prior_map.frame_poses[0]
+    except (OSError, DataError, IndexError):
+        return None
 
 
 @dataclass
@@ -260,7 +296,7 @@ class RelocalizationPipeline:
             self.prior_map.keyframe_poses, self.prior_map.fingerprints, self.prior_map.map_cloud, self.config.reloc
         )
         odometry = Odometry(self.config.odometry, self.config.data)
-        gt = ground_truth_in_map_frame(self.log, self.prior_map.manifest)
+        gt = ground_truth_in_map_frame(self.log, self.prior_map.manifest, _first_pose(self.prior_map))
         self.visualizer.log_map_cloud(self.prior_map.map_cloud)
         self.visualizer.log_keyframes(self.prior_map.keyframe_poses)
         states, indices, stamps, travelled, distance = [], [], [], [], 0.0
