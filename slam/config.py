@@ -48,7 +48,7 @@ class OdometryConfig(_Section):
 
 
 class KeyframeConfig(_Section):
-    distance: float = Field(2.0, description="new keyframe after this much travel (metres)")
+    distance: float = Field(3.0, description="new keyframe after this much travel (metres)")
     rotation_deg: float = Field(15.0, description="... or this much rotation (degrees)")
     submap_frames: int = Field(5, description="scans accumulated into each keyframe's local submap")
     submap_voxel: float = Field(0.5, description="submap voxel size (metres)")
@@ -133,7 +133,10 @@ class RelocConfig(_Section):
     icp_voxel: float = Field(0.5, description="scan voxel size before ICP against the map (m)")
     icp_max_correspondence: float = 1.0
     icp_max_rmse: float = Field(0.4, description="ICP inlier RMSE gate (m)")
-    local_map_radius: float = Field(60.0, description="tracking ICP uses the map cloud within this radius (m)")
+    local_map_radius: float = Field(60.0, description="without submaps: ICP uses the map cloud within this radius (m)")
+    local_map_keyframes: int = Field(
+        8, description="ICP target: the submaps of this many nearest keyframes (0: the voxelized global map cloud)"
+    )
     track_min_fitness: float = Field(0.5, description="tracking ICP fitness below this counts as a failure")
     track_max_jump: float = Field(1.0, description="ICP correction larger than this against odometry is a failure (m)")
     failures_to_lost: int = Field(3, description="consecutive failures before falling back to global MCL")

@@ -39,8 +39,9 @@ def plot_trajectories(
         ax.plot(*xy[0], "o", color=line.get_color(), ms=6, zorder=4)  # where the drive starts
     if keyframes is not None and len(keyframes):
         xy = _positions(keyframes)[:, :2]
-        ax.scatter(xy[:, 0], xy[:, 1], s=9, c="goldenrod", label=f"keyframes ({len(xy)})", zorder=5)
-    for accepted, style in ((True, dict(color="tab:green", lw=1.4)), (False, dict(color="tab:red", lw=0.8, ls="--"))):
+        # Under the lines: with hundreds of keyframes, dots on top would hide the trajectories.
+        ax.scatter(xy[:, 0], xy[:, 1], s=4, c="goldenrod", alpha=0.7, label=f"keyframes ({len(xy)})", zorder=2)
+    for accepted, style in ((True, dict(color="magenta", lw=2.0)), (False, dict(color="tab:red", lw=0.8, ls="--"))):
         chosen = [(a, b) for a, b, ok in (loops or []) if bool(ok) == accepted]
         for i, (a, b) in enumerate(chosen):
             label = f"{'accepted' if accepted else 'rejected'} loops ({len(chosen)})" if i == 0 else None
@@ -145,6 +146,37 @@ def plot_time_series(
     ax.grid(True, alpha=0.3)
     if series:
         ax.legend(loc="best", fontsize=9)
+    return _save(fig, path)
+
+
+def plot_status_timeline(
+    path: Path,
+    travelled_m: np.ndarray,
+    statuses: Sequence[str],
+    levels: Sequence[str],
+    position_errors_m: np.ndarray | None = None,
+    title: str = "Relocalization along the drive",
+) -> Path:
+    """Status per frame as a step plot with named levels; below it the position error (log scale) when known."""
+    rows = 2 if position_errors_m is not None else 1
+    fig = Figure(figsize=(8.0, 2.6 + 2.4 * (rows - 1)))
+    ax = fig.add_subplot(rows, 1, 1)
+    x = np.asarray(travelled_m, dtype=float)
+    ax.step(x, [levels.index(s) for s in statuses], where="post", lw=1.8, color="tab:blue")
+    ax.set_yticks(range(len(levels)), levels)
+    ax.set_ylim(-0.4, len(levels) - 0.6)
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    if position_errors_m is not None:
+        err_ax = fig.add_subplot(rows, 1, 2, sharex=ax)
+        err_ax.semilogy(x, np.maximum(np.asarray(position_errors_m, dtype=float), 1e-3), lw=1.4, color="tab:red")
+        err_ax.axhline(1.0, color="gray", ls="--", lw=1.0, label="1 m")
+        err_ax.axhline(0.1, color="gray", ls=":", lw=1.0, label="0.1 m")
+        err_ax.set_ylabel("position error (m)")
+        err_ax.legend(loc="upper right", fontsize=9)
+        err_ax.grid(True, alpha=0.3, which="both")
+    fig.axes[-1].set_xlabel("distance travelled (m)")
+    fig.tight_layout()
     return _save(fig, path)
 
 

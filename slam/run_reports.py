@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from slam.report import plot_error_histograms, plot_time_series, plot_trajectories, write_report
+from slam.report import plot_error_histograms, plot_status_timeline, plot_trajectories, write_report
 from slam.types import inv, pose_error
 
-STATUS_LEVEL = {"searching": 0, "lost": 1, "converged": 2, "tracking": 3}
+STATUS_LEVELS = ["searching", "lost", "converged", "tracking"]
 
 
 def _anchored(poses: np.ndarray) -> np.ndarray:
@@ -22,6 +22,7 @@ def _anchored(poses: np.ndarray) -> np.ndarray:
 
 def mapping_figures(folder: Path, result, gt_poses: np.ndarray | None, prefix: str = "") -> list:
     """Top view (ground truth aligned onto the optimized trajectory) with accepted/rejected loops."""
+    folder = Path(folder).absolute()  # write_report resolves relative figure paths against the folder itself
     trajectories = {"KISS-ICP odometry": result.odometry_poses, "optimized (LocNet loops)": result.poses}
     if gt_poses is not None:
         trajectories = {"ground truth": _anchored(gt_poses), **trajectories}
@@ -61,15 +62,10 @@ def reloc_errors(result) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def reloc_figures(folder: Path, result, prefix: str = "") -> list:
-    folder = Path(folder)
-    figures = []
-    levels = np.array([STATUS_LEVEL.get(s, 0) for s in result.statuses], dtype=float)
-    series = {"status (0 searching, 1 lost, 2 converged, 3 tracking)": (result.travelled, levels)}
+    folder = Path(folder).absolute()  # write_report resolves relative figure paths against the folder itself
     errors = reloc_errors(result)
-    if errors is not None:
-        series["position error (m, capped at 10)"] = (result.travelled, np.minimum(errors[0], 10.0))
-    figures.append(plot_time_series(folder / f"{prefix}status.png", series, "distance travelled (m)", "value",
-                                    title="Relocalization: status and error along the drive"))  # fmt: skip
+    figures = [plot_status_timeline(folder / f"{prefix}status.png", result.travelled, result.statuses, STATUS_LEVELS,
+                                    None if errors is None else errors[0])]  # fmt: skip
     tracked = np.isin(result.statuses, ["converged", "tracking"])
     if errors is not None and tracked.any():
         figures.append(plot_error_histograms(folder / f"{prefix}tracking_errors.png", errors[0][tracked], errors[1][tracked],
@@ -95,7 +91,7 @@ def write_reloc_report(folder: Path, result) -> Path:
 
 
 def reloc_rows(runs: list[tuple[int, object]]) -> list[dict]:
-    return [{"start frame": start, **reloc_row(result)} for start, result in runs]
+    return [{"start (route pose)": start, **reloc_row(result)} for start, result in runs]
 
 
 def write_demo_report(out: Path, map_result, reloc_runs, gt_poses, sensor: str, step: int, seconds: dict, rrd: bool) -> Path:
@@ -105,7 +101,7 @@ def write_demo_report(out: Path, map_result, reloc_runs, gt_poses, sensor: str, 
     blocks: list = [
         f"Simulated {sensor} scans of the built-in town (every {step}. pose of the route). Session 0 was mapped; "
         "session 1 (moved and removed parked cars, new objects, pedestrians and vehicles, a shifted driving line) "
-        "was relocalized from several start frames without an initial pose.",
+        "was relocalized from several start points along the route without an initial pose.",
         "## Mapping (session 0)",
         mapping_rows(map_result),
         *mapping_figures(figures_dir, map_result, gt_poses),
@@ -113,7 +109,7 @@ def write_demo_report(out: Path, map_result, reloc_runs, gt_poses, sensor: str, 
         reloc_rows(reloc_runs),
     ]
     for start, result in reloc_runs:
-        blocks += [f"### Start frame {start}", *reloc_figures(figures_dir, result, prefix=f"reloc_{start:04d}_")]
+        blocks += [f"### Start at route pose {start}", *reloc_figures(figures_dir, result, prefix=f"reloc_{start:04d}_")]
     blocks += ["## Time", [{k: f"{v:.0f} s" for k, v in seconds.items()}]]
     if rrd:
         blocks.append("Recordings: `map.rrd`, `relocalize.rrd` (open with `rerun map.rrd`).")

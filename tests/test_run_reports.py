@@ -58,7 +58,7 @@ def test_reloc_report_and_rows(tmp_path):
     text = _links_exist(write_reloc_report(tmp_path, result))
     assert "localized" in text and "tracking_errors" in text
     row = reloc_rows([(7, result)])[0]
-    assert row["start frame"] == 7 and row["converged after (m)"] == 21.0 and row["< 0.1 m & 0.2 deg"] == "100 %"
+    assert row["start (route pose)"] == 7 and row["converged after (m)"] == 21.0 and row["< 0.1 m & 0.2 deg"] == "100 %"
 
 
 def test_demo_report_combines_stages(tmp_path):

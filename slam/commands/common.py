@@ -6,6 +6,8 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+import yaml
+from pydantic import ValidationError
 from rich.console import Console
 
 from slam.config import PipelineConfig, load_config
@@ -34,6 +36,11 @@ def parse_sets(sets: Optional[list[str]]) -> dict:
 def make_config(path: Optional[Path], sets: Optional[list[str]] = None) -> PipelineConfig:
     try:
         return load_config(path, parse_sets(sets))
+    except ValidationError as exc:  # one line per run, not pydantic's multi-line report
+        problems = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
+        fail(f"{path or '--set'}: invalid config ({problems})")
+    except yaml.YAMLError as exc:
+        fail(f"{path or '--set'}: not valid YAML ({' '.join(str(exc).split())})")
     except (FileNotFoundError, ValueError) as exc:
         fail(str(exc))
 

@@ -17,6 +17,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from slam.commands.common import SetOption, console, fail, make_config, run_guarded
+from slam.datasets.base import FrameRange
+from slam.sim.routes import load_route
 
 EPILOG = """
 Examples:
@@ -33,39 +35,37 @@ def _progress(label: str) -> Progress:
     return Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=console)
 
 
-def _simulate(session: int, sensor: str, step: int, seed: int, out: Path) -> Path:
-    """Simulate one town session; reuse an existing log made with the same settings."""
-    from slam.datasets.base import FrameRange
-    from slam.sim.routes import load_route
+def _simulate(session: int, sensor: str, frames: FrameRange, seed: int, out: Path) -> Path:
+    """Simulate part of one town session; reuse an existing log made with the same settings."""
     from slam.sim.simulate import simulate_drive
 
-    wanted = {"route": "town", "sensor": sensor, "session": session, "seed": seed}
-    info = out / "sim.json"
-    if info.is_file():
-        have = json.loads(info.read_text())
-        if all(have.get(k) == v for k, v in wanted.items()) and have.get("frames", {}).get("step", step) == step:
-            console.print(f"reusing simulated log {out}")
-            return out
-    with _progress(f"simulating town session {session}") as bar:
-        task = bar.add_task("scans", total=len(FrameRange(None, None, step).indices(len(load_route("town")))))
+    stamp = {"route": "town", "sensor": sensor, "session": session, "seed": seed, "frames": str(frames)}
+    marker = out / "demo.json"  # what this log was made with, so a rerun can reuse it
+    if marker.is_file() and json.loads(marker.read_text()) == stamp:
+        console.print(f"reusing simulated log {out}")
+        return out
+    with _progress(f"simulating town session {session} ({frames})") as bar:
+        task = bar.add_task("scans", total=len(frames.indices(len(load_route("town")))))
         simulate_drive(
-            "town", sensor, session, out, frames=FrameRange(None, None, step), seed=seed, progress=False,
+            "town", sensor, session, out, frames=frames, seed=seed, progress=False,
             overwrite=True, on_scan=lambda i, frame, pose: bar.advance(task),
         )  # fmt: skip
+    marker.write_text(json.dumps(stamp))
     return out
 
 
-def _start_frames(n_frames: int, length: int, starts: int) -> list[int]:
-    last = max(n_frames - length, 0)
-    return sorted({int(round(x)) for x in np.linspace(0, last, starts)})
+def _reloc_segments(route_length: int, step: int, frames: int, starts: int) -> list[FrameRange]:
+    """Evenly spaced stretches of the route (route pose indices) for the relocalization runs."""
+    span = frames * step
+    return [FrameRange(int(a), int(a) + span, step) for a in np.linspace(0, max(route_length - span, 0), starts).round()]
 
 
 def command(
     out: Path = typer.Option(Path("demo_output"), "--out", "-o", help="Output folder (logs, map, relocalization, report)."),
     sensor: str = typer.Option("hdl64", "--sensor", help="hdl64 | vlp16 | os1-128"),
     step: int = typer.Option(2, "--step", help="Simulate every n-th pose of the route (2: ~2 m between scans)."),
-    starts: int = typer.Option(3, "--starts", help="Relocalization runs on session 1, from evenly spaced start frames."),
-    reloc_frames: int = typer.Option(100, "--reloc-frames", help="Frames per relocalization run."),
+    starts: int = typer.Option(3, "--starts", help="Relocalization runs on session 1, from evenly spaced route poses."),
+    reloc_frames: int = typer.Option(60, "--reloc-frames", help="Frames per relocalization run."),
     seed: int = typer.Option(0, "--seed", help="World seed."),
     rerun: str = typer.Option("save", "--rerun", help="save (OUT/*.rrd) | spawn | connect[:ADDR] | off"),
     sets: list[str] = SetOption,
@@ -74,7 +74,6 @@ def command(
     from locnet.inference import load_fingerprinter
     from slam.config import save_config
     from slam.datasets import open_drive_log
-    from slam.datasets.base import SubsetLog
     from slam.map_io import load_prior_map
     from slam.mapping import MappingPipeline
     from slam.relocalization.pipeline import RelocalizationPipeline
@@ -86,7 +85,10 @@ def command(
     save_config(cfg, out)
     viz_spec = lambda name: f"save:{out / name}" if rerun == "save" else rerun  # noqa: E731
 
-    logs = [_simulate(k, sensor, step, seed, out / "logs" / f"town_s{k}") for k in (0, 1)]
+    route_length = len(load_route("town"))
+    map_log = _simulate(0, sensor, FrameRange(None, None, step), seed, out / "logs" / "town_s0")
+    segments = _reloc_segments(route_length, step, reloc_frames, starts)
+    reloc_logs = [_simulate(1, sensor, seg, seed, out / "logs" / f"town_s1_from_{seg.start:04d}") for seg in segments]
     seconds = {"simulate": time.perf_counter() - started}
 
     try:
@@ -95,7 +97,7 @@ def command(
         fail(f"cannot load the {cfg.map.fingerprint_method} fingerprinter: {exc}")
 
     t0 = time.perf_counter()
-    log0 = run_guarded(open_drive_log, logs[0], cfg.data)
+    log0 = run_guarded(open_drive_log, map_log, cfg.data)
     visualizer = make_visualizer(viz_spec("map.rrd"), app_id="locnet-slam demo map", config=cfg.viz)
     with _progress("mapping session 0") as bar:
         task = bar.add_task("frames", total=len(log0))
@@ -109,18 +111,17 @@ def command(
 
     t0 = time.perf_counter()
     prior_map = run_guarded(load_prior_map, out / "map")
-    log1 = run_guarded(open_drive_log, logs[1], cfg.data)
     reloc_results = []
     visualizer = make_visualizer(viz_spec("relocalize.rrd"), app_id="locnet-slam demo relocalize", config=cfg.viz)
-    for start in _start_frames(len(log1), reloc_frames, starts):
-        subset = SubsetLog(log1, np.arange(start, min(start + reloc_frames, len(log1))))
-        with _progress(f"relocalizing session 1 from frame {start}") as bar:
-            task = bar.add_task("frames", total=len(subset))
+    for segment, log_path in zip(segments, reloc_logs):
+        log1 = run_guarded(open_drive_log, log_path, cfg.data)
+        with _progress(f"relocalizing session 1 from route pose {segment.start}") as bar:
+            task = bar.add_task("frames", total=len(log1))
             pipeline = run_guarded(
-                RelocalizationPipeline, subset, prior_map, cfg, fingerprinter, visualizer,
-                out / "relocalize" / f"start_{start:04d}", lambda done, total: bar.update(task, completed=done),
+                RelocalizationPipeline, log1, prior_map, cfg, fingerprinter, visualizer,
+                out / "relocalize" / f"from_{segment.start:04d}", lambda done, total: bar.update(task, completed=done),
             )  # fmt: skip
-            reloc_results.append((start, run_guarded(pipeline.run)))
+            reloc_results.append((segment.start, run_guarded(pipeline.run)))
     visualizer.close()
     seconds["relocalize"] = time.perf_counter() - t0
 
@@ -145,6 +146,7 @@ def _summary_table(map_result, reloc_results, seconds) -> Table:
     if m:
         table.add_row("ATE RMSE", f"SLAM {m['ate_m']:.2f} m vs KISS-ICP odometry {m['ate_odometry_m']:.2f} m")
     for row in reloc_rows(reloc_results):
-        table.add_row(f"relocalize from frame {row['start frame']}", ", ".join(f"{k} {v}" for k, v in row.items() if k != "start frame"))
+        start = row.pop("start (route pose)")
+        table.add_row(f"relocalize from route pose {start}", ", ".join(f"{k} {v}" for k, v in row.items()))
     table.add_row("time", ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items()))
     return table

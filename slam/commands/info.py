@@ -13,8 +13,8 @@ from rich.table import Table
 from slam.commands.common import console, run_guarded
 from slam.config import DataConfig
 from slam.datasets import open_drive_log
-from slam.datasets.scans import BadFrameError
 from slam.metrics import trajectory_length
+from slam.types import DataError
 
 EPILOG = "Examples: locnet-slam info logs/k00s1 | locnet-slam info ../shared/data/kitti --sequence 00 | locnet-slam info drive.bag --topic /points"
 
@@ -31,7 +31,7 @@ def describe(path: Path, config: DataConfig, format: str | None, sequence: str |
         for index in sample:
             try:
                 frame = drive_log[int(index)]
-            except BadFrameError as exc:
+            except DataError as exc:  # a bad frame (too few points, truncated file): counted, not fatal
                 bad.append(str(exc))
                 continue
             counts.append(len(frame))

@@ -122,13 +122,16 @@ def iter_frames(
     drive_log: DriveLog,
     on_bad_frame: str = "error",
     indices: np.ndarray | None = None,
-    on_skip: Callable[[int, BadFrameError], None] | None = None,
+    on_skip: Callable[[int, DataError], None] | None = None,
 ) -> Iterator[tuple[int, Frame]]:
-    """``(index, frame)`` over a drive log; with ``on_bad_frame='skip'`` unusable frames are logged and left out."""
+    """``(index, frame)`` over a drive log; with ``on_bad_frame='skip'`` unusable frames are logged and left out.
+
+    Any DataError while reading one frame (too few points, a truncated scan file, a corrupt fields file) is
+    that frame's problem: the log itself was checked when it was opened."""
     for index in range(len(drive_log)) if indices is None else indices:
         try:
             frame = drive_log[int(index)]
-        except BadFrameError as exc:
+        except DataError as exc:
             if on_bad_frame != "skip":
                 raise
             (on_skip or (lambda i, e: logger.warning("skipping frame %d: %s", i, e)))(int(index), exc)

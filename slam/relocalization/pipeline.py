@@ -72,15 +72,21 @@ class Relocalizer:
     """Global localization then tracking against a prior map given as plain arrays."""
 
     def __init__(
-        self, keyframe_poses: np.ndarray, fingerprints: np.ndarray, map_cloud: np.ndarray, config: RelocConfig
+        self,
+        keyframe_poses: np.ndarray,
+        fingerprints: np.ndarray,
+        map_cloud: np.ndarray,
+        config: RelocConfig,
+        submap: Callable[[int], np.ndarray] | None = None,
     ):
+        """``submap(i)``: keyframe i's local cloud in its own frame (the ICP target); None: the map cloud."""
         self.config = config
         self.keyframe_poses = np.asarray(keyframe_poses, dtype=float)
         self.fingerprint_index = cKDTree(np.asarray(fingerprints, dtype=float))
         self.max_fingerprint_distance = plausible_fingerprint_distance(np.asarray(fingerprints, float), config)
         self._keyframe_xy = cKDTree(self.keyframe_poses[:, :2, 3])
         self.filter = ParticleFilter(config, self.keyframe_poses[:, :2, 3])
-        self.registration = MapRegistration(map_cloud, config)
+        self.registration = MapRegistration(map_cloud, config, self.keyframe_poses, submap)
         self.tracker: PoseTracker | None = None
 
     def match(self, fingerprint: np.ndarray) -> tuple[np.ndarray | None, float]:
@@ -198,6 +204,15 @@ def ground_truth_in_map_frame(
 # --- the pipeline ---------------------------------------------------------------------------------------
 
 
+def submap_source(prior_map) -> Callable[[int], np.ndarray] | None:
+    """The map's keyframe submaps as ICP targets (None: a map held in memory without submaps)."""
+    try:
+        prior_map.submap(0)
+    except (TypeError, AttributeError):
+        return None
+    return prior_map.submap
+
+
 def _first_pose(prior_map) -> np.ndarray | None:
     """The map's pose of its first input frame (None: a map without per-frame poses, e.g. built in memory)."""
     try:
@@ -293,8 +308,9 @@ class RelocalizationPipeline:
 
     def run(self) -> RelocResult:
         relocalizer = Relocalizer(
-            self.prior_map.keyframe_poses, self.prior_map.fingerprints, self.prior_map.map_cloud, self.config.reloc
-        )
+            self.prior_map.keyframe_poses, self.prior_map.fingerprints, self.prior_map.map_cloud, self.config.reloc,
+            submap_source(self.prior_map),
+        )  # fmt: skip
         odometry = Odometry(self.config.odometry, self.config.data)
         gt = ground_truth_in_map_frame(self.log, self.prior_map.manifest, _first_pose(self.prior_map))
         self.visualizer.log_map_cloud(self.prior_map.map_cloud)

@@ -8,6 +8,7 @@ the map cloud cropped around the pose.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import open3d as o3d
@@ -24,19 +25,54 @@ class Registration:
 
 
 class MapRegistration:
-    """ICP of scans against the map cloud; normals are estimated once, the local map is cropped per call."""
+    """ICP of scans against the prior map.
 
-    def __init__(self, map_cloud: np.ndarray, config: RelocConfig):
+    The target is the map around the pose: the keyframe submaps nearest to it when ``submap`` is given (each
+    placed by its keyframe pose, normals estimated once per submap and cached: denser than the voxelized
+    global cloud, so the planes are better), else the global map cloud cropped to ``local_map_radius``.
+    """
+
+    def __init__(
+        self,
+        map_cloud: np.ndarray,
+        config: RelocConfig,
+        keyframe_poses: np.ndarray | None = None,
+        submap: Callable[[int], np.ndarray] | None = None,
+    ):
         if len(map_cloud) == 0:
             raise ValueError("the prior map's cloud is empty")
         self.config = config
         self.cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(map_cloud, dtype=np.float64)))
         self.cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * config.icp_voxel, max_nn=20))
         self._tree_xy = cKDTree(np.asarray(map_cloud)[:, :2])
+        use_submaps = submap is not None and keyframe_poses is not None and config.local_map_keyframes > 0
+        self.keyframe_poses = keyframe_poses if use_submaps else None
+        self._submap = submap
+        self._keyframe_xy = cKDTree(keyframe_poses[:, :2, 3]) if use_submaps else None
+        self._submaps: dict[int, o3d.geometry.PointCloud] = {}
+        self._target: tuple[tuple[int, ...], o3d.geometry.PointCloud] | None = None
 
     def local_map(self, center_xy: np.ndarray) -> o3d.geometry.PointCloud:
-        indices = self._tree_xy.query_ball_point(center_xy, self.config.local_map_radius)
-        return self.cloud.select_by_index(indices)
+        if self._keyframe_xy is None:
+            indices = self._tree_xy.query_ball_point(center_xy, self.config.local_map_radius)
+            return self.cloud.select_by_index(indices)
+        k = min(self.config.local_map_keyframes, self._keyframe_xy.n)
+        _, nearest = self._keyframe_xy.query(center_xy, k=k)
+        key = tuple(sorted(np.atleast_1d(nearest).tolist()))
+        if self._target is None or self._target[0] != key:
+            target = o3d.geometry.PointCloud()
+            for i in key:
+                target += self._placed_submap(i)
+            self._submaps = {i: self._submaps[i] for i in key}  # keep only the submaps in use
+            self._target = (key, target)
+        return self._target[1]
+
+    def _placed_submap(self, i: int) -> o3d.geometry.PointCloud:
+        if i not in self._submaps:
+            cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(self._submap(i), dtype=np.float64)))
+            cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * self.config.icp_voxel, max_nn=20))
+            self._submaps[i] = cloud.transform(self.keyframe_poses[i])
+        return self._submaps[i]
 
     def prepare_scan(self, points: np.ndarray) -> o3d.geometry.PointCloud:
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))

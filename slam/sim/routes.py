@@ -6,7 +6,9 @@
 - ``procedural:<seed>``: training drives, a random walk (no U-turns) over a jittered, rotated street graph
   with missing links; walks on such small graphs revisit streets in both directions.
 - ``kitti00 kitti02 kitti05 kitti06 kitti08``: the real KITTI ground-truth trajectories (camera poses turned
-  into LiDAR poses with the sequence's ``Tr``), from ``shared/data/kitti``.
+  into LiDAR poses with the sequence's ``Tr``), from ``shared/data/kitti``, with consistent heights: the GPS/INS
+  heights disagree by up to 5 m where 02 and 08 revisit a street (1 m on 00), which made the simulator build a
+  different road and buildings for each pass (see ``consistent_heights``). x, y and the rotations are KITTI's.
 - any other string: a trajectory file (KITTI 12-number lines or TUM ``t x y z qx qy qz qw``).
 """
 
@@ -16,7 +18,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy import sparse
 from scipy.ndimage import gaussian_filter1d
+from scipy.sparse.linalg import spsolve
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation, Slerp
 
 from slam.datasets.kitti import camera_to_lidar_poses, read_calib_tr
@@ -155,7 +160,39 @@ def _kitti_route(name: str) -> Route:
     Tr = read_calib_tr(root / "calib" / f"{calib}.txt")
     camera_poses, _ = read_trajectory_file(pose_file)
     stamps = np.loadtxt(root / "poses" / f"{sequence}_times.txt", ndmin=1)
-    return Route(name, camera_to_lidar_poses(camera_poses, Tr), stamps)
+    return Route(name, consistent_heights(camera_to_lidar_poses(camera_poses, Tr)), stamps)
+
+
+def consistent_heights(poses: np.ndarray, radius: float = 10.0, min_travel: float = 50.0) -> np.ndarray:
+    """``poses`` with heights that agree wherever the trajectory comes back within ``radius`` m (horizontally).
+
+    The world's ground is interpolated from the route's heights, so two passes of one street at heights 4 m
+    apart would see a blend of both roads and buildings sunk or floating: not the same place. A 1-D pose graph
+    fixes it: height corrections c (c_0 = 0) with c_k+1 - c_k = 0 between consecutive poses (keep every step's
+    climb) and z_i + c_i = z_j + c_j where j is the nearest pose of another pass (>= ``min_travel`` m of travel
+    away; nearest, so the pair lies across the street, not along its slope), solved by sparse least squares:
+    the disagreement spreads thinly over each loop. Assumes no bridges over the route.
+    """
+    xyz = poses[:, :3, 3]
+    travelled = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xyz, axis=0), axis=1))]
+    k = min(len(poses), 128)  # enough neighbours to see past a pass's own samples (stops pile them up)
+    distance, neighbour = cKDTree(xyz[:, :2]).query(xyz[:, :2], k=k, distance_upper_bound=radius)
+    other = np.isfinite(distance)
+    other[other] = np.abs(travelled[neighbour[other]] - np.repeat(travelled, k).reshape(-1, k)[other]) >= min_travel
+    first = np.argmax(other, axis=1)  # neighbours come sorted by distance
+    i = np.flatnonzero(other[np.arange(len(poses)), first])
+    if len(i) == 0:
+        return poses
+    j = neighbour[i, first[i]]
+    n, steps = len(poses), np.arange(len(poses) - 1)
+    rows = np.r_[steps, steps, n - 1 + np.arange(len(i)).repeat(2)]
+    columns = np.r_[steps + 1, steps, np.column_stack([i, j]).ravel()]
+    values = np.r_[np.ones(n - 1), -np.ones(n - 1), np.tile([1.0, -1.0], len(i))]
+    A = sparse.csr_matrix((values, (rows, columns)), shape=(n - 1 + len(i), n))[:, 1:]  # c_0 = 0: the start stays
+    b = np.r_[np.zeros(n - 1), xyz[j, 2] - xyz[i, 2]]
+    out = poses.copy()
+    out[1:, 2, 3] += spsolve((A.T @ A).tocsc(), A.T @ b)
+    return out
 
 
 def read_trajectory_file(path: Path) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,53 @@
+"""The evaluation's simulated KITTI drives: a place revisited later must look the same (02 and 08 did not)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from slam.sim.routes import consistent_heights, load_route
+from slam.sim.sensors import SensorProfile
+from slam.sim.simulate import DriveSimulator
+from slam.types import transform_points
+
+KITTI = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti"
+needs_kitti = pytest.mark.skipif(not (KITTI / "poses" / "02.txt").is_file(), reason=f"shared KITTI poses not found at {KITTI}")
+# Noise-free and coarse: the test compares geometry, and keeps raycasting cheap.
+SENSOR = SensorProfile("test32", tuple(np.linspace(2.0, -24.9, 32)), azimuth_steps=720, max_range=60.0,
+                       range_noise=0.0, dropout=0.0, faint_dropout=0.0)  # fmt: skip
+
+
+def test_consistent_heights_closes_a_drifting_loop():
+    # A 400 m square loop driven twice whose heights drift 3 m per lap, as GPS heights do.
+    side = np.linspace(0, 100, 101)[:-1]
+    square = np.vstack([np.column_stack([side, 0 * side]), np.column_stack([100 + 0 * side, side]),
+                        np.column_stack([100 - side, 100 + 0 * side]), np.column_stack([0 * side, 100 - side])])  # fmt: skip
+    xy = np.vstack([square, square + [0.0, 1.5]])  # the second lap one lane over
+    poses = np.tile(np.eye(4), (len(xy), 1, 1))
+    poses[:, :2, 3] = xy
+    poses[:, 2, 3] = np.linspace(0.0, 6.0, len(xy)) + np.sin(xy[:, 0] / 30.0)  # drift + real hills
+    fixed = consistent_heights(poses)
+    lap = len(square)
+    assert np.abs(poses[lap:, 2, 3] - poses[:lap, 2, 3]).min() > 2.9  # the laps disagreed by 3 m everywhere
+    assert np.abs(fixed[lap:, 2, 3] - fixed[:lap, 2, 3]).max() < 0.1
+    assert np.array_equal(fixed[0], poses[0]) and np.array_equal(fixed[:, :2], poses[:, :2])
+    climb = np.abs(np.diff(fixed[:, 2, 3]) - np.diff(poses[:, 2, 3]))  # the correction's grade, spread thinly
+    assert climb.max() < 0.02
+
+
+@needs_kitti
+@pytest.mark.parametrize("route, first, later", [("kitti02", 926, 4197), ("kitti08", 109, 1784)])
+def test_a_revisit_sees_the_same_world(route, first, later):
+    # GPS/INS heights of these passes differ by 4.4 m (02) and 5.1 m (08); 08's is a reverse revisit.
+    poses = load_route(route).poses
+    assert np.linalg.norm(poses[first, :3, 3] - poses[later, :3, 3]) < 1.5
+    simulator = DriveSimulator(poses, SENSOR)
+    scans = [simulator.scan(i) for i in (first, later)]
+    for frame in scans:  # the road lies a sensor height below on both passes
+        near = (np.linalg.norm(frame.points[:, :2], axis=1) > 3.0) & (np.linalg.norm(frame.points[:, :2], axis=1) < 8.0)
+        assert abs(np.median(frame.points[near, 2]) + 1.73) < 0.3
+    a, b = (transform_points(simulator.poses[i], f.points) for i, f in zip((first, later), scans))
+    close = np.linalg.norm(b - simulator.poses[later, :3, 3], axis=1) < 30.0
+    gap, _ = cKDTree(a).query(b[close])
+    assert np.median(gap) < 0.3, f"{route} {first}/{later}: the same place, median world-frame gap {np.median(gap):.2f} m"
