@@ -75,7 +75,8 @@ def load_checkpoint(path: Path) -> Checkpoint:
     try:
         raw = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for a corrupt file
-        raise DataError(f"{path}: not a LocNet checkpoint ({exc.__class__.__name__}: {exc})") from None
+        first_line = next(iter(str(exc).splitlines()), "")  # torch's messages run to a page of advice
+        raise DataError(f"{path}: not a LocNet checkpoint ({exc.__class__.__name__}: {first_line})") from None
     if not isinstance(raw, dict) or raw.get("format_version") != FORMAT_VERSION:
         raise DataError(f"{path}: not a LocNet checkpoint of format version {FORMAT_VERSION}")
     return Checkpoint(

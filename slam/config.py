@@ -45,6 +45,12 @@ class OdometryConfig(_Section):
     initial_threshold: float = 2.0
     min_motion_th: float = 0.1
     deskew: bool = Field(True, description="deskew when the log has per-point time")
+    stamp_gap_factor: float = Field(
+        1.5, gt=1.0, description="a frame this many median frame periods after the previous one: dropped frames"
+    )
+    min_horizontal_constraint: float = Field(
+        0.02, ge=0.0, description="scans whose surface normals pin some horizontal direction less than this are featureless"
+    )
 
 
 class KeyframeConfig(_Section):
@@ -140,6 +146,9 @@ class RelocConfig(_Section):
     track_min_fitness: float = Field(0.5, description="tracking ICP fitness below this counts as a failure")
     track_max_jump: float = Field(1.0, description="ICP correction larger than this against odometry is a failure (m)")
     failures_to_lost: int = Field(3, description="consecutive failures before falling back to global MCL")
+    max_odometry_step: float = Field(
+        5.0, description="an odometry step longer than this per frame is a jump in the log: odometry restarts (m)"
+    )
     seed: int = 0
 
 

@@ -24,6 +24,7 @@ from slam.loop_closure import LoopDetector
 from slam.map_io import build_map_cloud, frame_poses_from_keyframes, save_prior_map
 from slam.metrics import absolute_trajectory_error, kitti_drift
 from slam.odometry import Odometry
+from slam.odometry_health import OdometryHealth
 from slam.pose_graph import PoseGraph
 from slam.types import DataError, Frame, Keyframe, LoopClosure, inv, transform_points
 from slam.verification import LoopVerifier
@@ -41,6 +42,7 @@ class MappingResult:
     seconds: float
     timings: dict[str, float]  # seconds per stage, summed over the run
     metrics: dict[str, float] = field(default_factory=dict)  # ATE / drift when the log has ground truth
+    warnings: list[str] = field(default_factory=list)  # skipped frames, featureless stretches, dropped frames
     map_path: Path | None = None
 
     @property
@@ -80,6 +82,7 @@ class MappingPipeline:
         self.on_frame = on_frame or (lambda index: None)
 
         self.odometry = Odometry(config.odometry, config.data)
+        self.health = OdometryHealth(config.odometry)
         self.selector = KeyframeSelector(config.keyframes)
         self.detector = LoopDetector(config.loops, fingerprinter.suggested_threshold)
         self.verifier = LoopVerifier(config.verification)
@@ -106,6 +109,8 @@ class MappingPipeline:
             self.viz.log_trajectory("slam/ground_truth", inv(self.log.gt_poses[0]) @ self.log.gt_poses)
         for index, frame in iter_frames(self.log, self.config.data.on_bad_frame, on_skip=self._skip):
             pose = self._track(frame)
+            with self._timed("odometry health"):
+                self.health.check(index, frame.stamp, self.odometry.last_scan)
             if self.selector.is_keyframe(pose):
                 keyframe = self._new_keyframe(index, frame, pose)
                 closures = self._close_loops(keyframe)
@@ -130,6 +135,7 @@ class MappingPipeline:
             seconds=seconds,
             timings=dict(self.timings),
             metrics=self._metrics(odometry_poses, poses),
+            warnings=self.health.warnings(),
         )
         self.viz.log_trajectory("slam/optimized", poses)
         if self.out is not None:
@@ -142,6 +148,7 @@ class MappingPipeline:
 
     def _skip(self, index: int, error: DataError) -> None:
         self.skipped.append(index)
+        self.health.skipped(index, str(error))
         # Skipped frames repeat the last pose so that trajectory files keep one line per input frame.
         self.odometry_poses.append(self.odometry_poses[-1] if self.odometry_poses else np.eye(4))
         self.stamps.append(np.nan)
@@ -238,6 +245,7 @@ class MappingPipeline:
                 "input_path": str(self.log.path),
                 "input_format": self.log.format,
                 "skipped_frames": self.skipped,
+                "warnings": result.warnings,
                 "seconds": round(result.seconds, 3),
                 **self.creation,
             },

@@ -22,8 +22,6 @@ SetOption = typer.Option(None, "--set", help="Override a config value, e.g. --se
 
 
 def parse_sets(sets: Optional[list[str]]) -> dict:
-    import yaml
-
     out = {}
     for item in sets or []:
         if "=" not in item:

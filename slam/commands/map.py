@@ -93,6 +93,8 @@ def command(
         result = run_guarded(pipeline.run)
     visualizer.close()
     console.print(summary_table(result, out))
+    for warning in result.warnings:  # the run went on, but these stretches of the map deserve a look
+        console.print(f"[yellow]warning:[/] {warning}")
     from slam.run_reports import write_mapping_report
 
     console.print(f"report: {write_mapping_report(out, result, log.gt_poses)}")

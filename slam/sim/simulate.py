@@ -70,13 +70,13 @@ class DriveSimulator:
     """Scans of one session's drive along ``route_poses`` (the mapping drive's line, world_T_lidar)."""
 
     def __init__(self, route_poses: np.ndarray, sensor: str | SensorProfile = "hdl64", session: int = 0, seed: int = 0,
-                 stamps: np.ndarray | None = None, lateral_offset: float = 0.3):  # fmt: skip
+                 stamps: np.ndarray | None = None, lateral_offset: float = 0.3, repeat: float | None = None):  # fmt: skip
         self.sensor = get_sensor(sensor) if isinstance(sensor, str) else sensor
         self.session, self.seed = int(session), int(seed)
         route_poses = np.asarray(route_poses, dtype=float)
         if route_poses.ndim != 3 or route_poses.shape[1:] != (4, 4) or len(route_poses) < 2:
             raise ValueError(f"route poses must be (T >= 2, 4, 4), got {route_poses.shape}")
-        self.world = World(route_poses, seed, session)
+        self.world = World(route_poses, seed, session, repeat=repeat)  # repeat: see World
         self.agents = DynamicAgents(self.world, session, seed)
         self.stamps = np.arange(len(route_poses)) * self.sensor.period if stamps is None else np.asarray(stamps, float)
         offsets = lateral_offsets(route_poses, lateral_offset, seed, session)
@@ -168,6 +168,7 @@ def simulate_drive(
     lateral_offset: float = 0.3,
     frame_spacing: float = 0.0,
     on_scan=None,
+    repeat: float | None = None,
 ) -> Path:
     """Simulate ``route`` with ``sensor`` and write a KITTI sequence to ``out`` (atomically); returns ``out``.
 
@@ -175,6 +176,7 @@ def simulate_drive(
     ``progress`` shows a progress bar (the CLI draws its own through ``on_scan``).
 
     ``on_scan(i, frame, world_T_lidar)`` is called after each scan is written (progress, visualization).
+    ``repeat``: the world repeats with this period (m), see ``World`` (perceptual-aliasing tests).
     """
     out = Path(out)
     if out.exists() and not overwrite:
@@ -187,7 +189,7 @@ def simulate_drive(
         indices = (frames or FrameRange()).indices(len(loaded))
     except ValueError as exc:
         raise ValueError(f"route {route} ({len(loaded)} poses): {exc}") from None
-    simulator = DriveSimulator(loaded.poses, profile, session, seed, loaded.stamps, lateral_offset)
+    simulator = DriveSimulator(loaded.poses, profile, session, seed, loaded.stamps, lateral_offset, repeat)
     Tr = kitti_tr()
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f"{out.name}.tmp-", dir=out.parent))
@@ -225,6 +227,7 @@ def simulate_drive(
                        "range_noise_m": profile.range_noise, "dropout": profile.dropout},
             "session": session,
             "seed": seed,
+            "repeat_m": repeat,
             "frames": {"selection": str(frames or FrameRange()), "route_indices": [int(i) for i in indices]},
             "world_T_origin": world_T_origin.tolist(),
             "changes": _changes(session, lateral_offset, simulator.lateral[indices]),

@@ -134,9 +134,16 @@ def merge(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.nd
 class World:
     """Static world of one session around ``route_poses`` (T, 4, 4); meshes per 100 m tile, scenes cached."""
 
-    def __init__(self, route_poses: np.ndarray, seed: int = 0, session: int = 0, cache_tiles: int = 96):
+    def __init__(self, route_poses: np.ndarray, seed: int = 0, session: int = 0, cache_tiles: int = 96,
+                 repeat: float | None = None):  # fmt: skip
+        """``repeat``: a period (m, a multiple of 12.5) after which the world repeats itself in x and y: cells
+        (ix mod k, iy mod k) share their generator and the road width and districts repeat too, so a straight
+        street passes identical blocks (perceptual aliasing tests). None: every place differs."""
         self.seed = int(seed)
         self.session = int(session)
+        if repeat is not None and (repeat <= 0 or (repeat / BLOCK_CELL) % 1 or (repeat / STREET_CELL) % 1):
+            raise ValueError(f"repeat must be a positive multiple of {BLOCK_CELL} m, got {repeat}")
+        self.repeat = repeat
         xyz = route_poses[:, :3, 3]
         # A dense centreline (<= 0.5 m spacing) so that distances to the street are accurate.
         steps = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
@@ -152,7 +159,17 @@ class World:
         self._scenes: OrderedDict[tuple, tuple[o3d.t.geometry.RaycastingScene, MeshArrays]] = OrderedDict()
 
     # -- fields over the plane
+    def _wrap(self, xy: np.ndarray) -> np.ndarray:
+        return xy if self.repeat is None else np.mod(xy, self.repeat)
+
+    def _rng(self, code: str, ix: int, iy: int, cell: float, session: int = 0) -> np.random.Generator:
+        if self.repeat is not None:
+            k = int(round(self.repeat / cell))
+            ix, iy = ix % k, iy % k
+        return cell_rng(self.seed, code, ix, iy, session)
+
     def road_half_width(self, xy: np.ndarray) -> np.ndarray:
+        xy = self._wrap(xy)
         phase = (self.seed % 997) * 0.37
         return 5.75 + 1.25 * np.sin(xy[..., 0] / 97.0 + phase) * np.cos(xy[..., 1] / 83.0 - phase)
 
@@ -168,7 +185,7 @@ class World:
         return road + CURB * (distance[..., 0] > self.road_half_width(xy))
 
     def district(self, xy: np.ndarray) -> dict:
-        rng = cell_rng(self.seed, "district", *np.floor(xy / DISTRICT_CELL).astype(int))
+        rng = cell_rng(self.seed, "district", *np.floor(self._wrap(xy) / DISTRICT_CELL).astype(int))
         return {
             "building": rng.uniform(0.15, 0.95),
             "height": rng.choice([6.0, 10.0, 16.0, 24.0], p=[0.3, 0.35, 0.25, 0.1]),
@@ -214,7 +231,7 @@ class World:
 
     def _block_cell(self, ix: int, iy: int) -> list[Obj]:
         out = []
-        rng = cell_rng(self.seed, "building", ix, iy)
+        rng = self._rng("building", ix, iy, BLOCK_CELL)
         place = self._placement(rng, ix, iy, BLOCK_CELL, (3.0, 14.0))
         shape, u, size, height_factor, yaw_jitter, reflectance = (
             rng.choice(3, p=[0.5, 0.25, 0.25]), rng.random(), rng.uniform(7.0, 20.0, 2), rng.lognormal(0, 0.35),
@@ -239,7 +256,7 @@ class World:
                     base = float(self.ground_height(center)) - 0.5
                     mesh = merge([prism(f, base, base + height + 0.5) for f in footprints])
                     out.append(Obj("building", ("building", ix, iy), *mesh, reflectance))
-        rng = cell_rng(self.seed, "wall", ix, iy)
+        rng = self._rng("wall", ix, iy, BLOCK_CELL)
         place = self._placement(rng, ix, iy, BLOCK_CELL, (2.0, 3.5))
         u, length, height, reflectance = rng.random(), rng.uniform(4.0, 14.0), rng.uniform(0.8, 2.5), rng.uniform(0.15, 0.45)
         if place is not None and u < self.district(place[0])["wall"]:
@@ -253,13 +270,13 @@ class World:
     def _street_cell(self, ix: int, iy: int) -> list[Obj]:
         out = []
         # Trees line the sidewalk; the crown's size is the one thing that changes between sessions.
-        rng = cell_rng(self.seed, "tree", ix, iy)
+        rng = self._rng("tree", ix, iy, STREET_CELL)
         place = self._placement(rng, ix, iy, STREET_CELL, (1.0, 2.8))
         u, trunk_h, trunk_r, crown_r, crown_z = rng.random(), rng.uniform(1.8, 3.5), rng.uniform(0.12, 0.3), rng.uniform(1.4, 3.8), rng.uniform(0.8, 1.3)
         if place is not None and u < self.district(place[0])["tree"]:
             center = place[0]
             if self.session > 0:
-                crown_r *= cell_rng(self.seed, "tree_change", ix, iy, self.session).uniform(0.75, 1.25)
+                crown_r *= self._rng("tree_change", ix, iy, STREET_CELL, self.session).uniform(0.75, 1.25)
             if self._clear_of_streets(center[None], 0.5):
                 base = float(self.ground_height(center))
                 trunk = scaled("cylinder", np.array([*center, base - 0.1]), np.array([trunk_r, trunk_r, trunk_h + 0.3]))
@@ -267,7 +284,7 @@ class World:
                                np.array([crown_r, crown_r, crown_r * crown_z]))  # fmt: skip
                 out.append(Obj("tree", ("tree", ix, iy), *merge([trunk, crown]), 0.55))
         # Poles (street lights, posts); some carry a retro-reflective sign facing the road.
-        rng = cell_rng(self.seed, "pole", ix, iy)
+        rng = self._rng("pole", ix, iy, STREET_CELL)
         place = self._placement(rng, ix, iy, STREET_CELL, (0.4, 0.9))
         u, pole_h, pole_r, has_sign = rng.random(), rng.uniform(3.0, 9.0), rng.uniform(0.06, 0.15), rng.random() < 0.35
         if place is not None and u < self.district(place[0])["pole"] and self._clear_of_streets(place[0][None], 0.3):
@@ -278,13 +295,13 @@ class World:
                 plate = rectangle(center - outward * 0.1, heading, 0.7, 0.05)
                 out.append(Obj("sign", ("sign", ix, iy), *prism(plate, base + 2.2, base + 2.9), 0.95))
         # Parked cars along the curb (inside the road).
-        rng = cell_rng(self.seed, "car", ix, iy)
+        rng = self._rng("car", ix, iy, STREET_CELL)
         place = self._placement(rng, ix, iy, STREET_CELL, (-1.3, -1.0))
         u, length, width, reflectance = rng.random(), rng.uniform(3.9, 4.9), rng.uniform(1.65, 1.9), rng.uniform(0.2, 0.8)
         if place is not None and u < self.district(place[0])["car"]:
             center, heading, _ = place
             if self.session > 0:
-                change = cell_rng(self.seed, "car_change", ix, iy, self.session)
+                change = self._rng("car_change", ix, iy, STREET_CELL, self.session)
                 fate, shift = change.random(), change.choice([-1, 1]) * change.uniform(2.0, 6.0)
                 if fate < 0.15:
                     center = None  # gone
@@ -297,7 +314,7 @@ class World:
         return out
 
     def _new_objects(self, ix: int, iy: int) -> list[Obj]:
-        rng = cell_rng(self.seed, "new", ix, iy, self.session)
+        rng = self._rng("new", ix, iy, STREET_CELL, self.session)
         place = self._placement(rng, ix, iy, STREET_CELL, (-1.3, 1.5))
         u, kind, reflectance = rng.random(), rng.choice(3), rng.uniform(0.2, 0.8)
         if place is None or u > 0.05:
