@@ -102,21 +102,18 @@ class SimulatedLog:
         return self.simulator.scan(int(self.indices[i]))
 
 
-@pytest.mark.slow
-def test_relocalization_end_to_end_with_kidnapping(tmp_path):
-    """Map 160 m of the town route from session 0's scans at their true poses (a perfect mapping run), then
-    localize session 1 (other lateral line, changed world): drive, be kidnapped 50 m ahead, recover."""
+@pytest.fixture(scope="module")
+def town_map(tmp_path_factory):
+    """160 m of the town route mapped from session 0's scans at their true poses (a perfect mapping run)."""
     import open3d as o3d
 
     from locnet.inference import load_fingerprinter
-    from slam.config import PipelineConfig
     from slam.map_io import PriorMap
-    from slam.relocalization.pipeline import RelocalizationPipeline
     from slam.sim.routes import load_route
     from slam.sim.simulate import DriveSimulator
 
     route = load_route("town").poses[:160]
-    session0, session1 = DriveSimulator(route, "vlp16", 0, seed=0), DriveSimulator(route, "vlp16", 1, seed=0)
+    session0 = DriveSimulator(route, "vlp16", 0, seed=0)
     origin = session0.poses[0]
     fingerprinter = load_fingerprinter("fast-histogram")  # needs no trained weights
     keyframes = np.arange(0, len(route), 2)
@@ -127,12 +124,25 @@ def test_relocalization_end_to_end_with_kidnapping(tmp_path):
         world = transform_points(inv(origin) @ session0.poses[i], frame.points)
         cloud += o3d.geometry.PointCloud(o3d.utility.Vector3dVector(world))
     prior = PriorMap(
-        path=tmp_path / "map", manifest={}, keyframe_ids=np.arange(len(keyframes)),
+        path=tmp_path_factory.mktemp("map"), manifest={}, keyframe_ids=np.arange(len(keyframes)),
         keyframe_poses=inv(origin) @ session0.poses[keyframes], keyframe_stamps=keyframes * 0.1,
         keyframe_frames=keyframes, fingerprints=np.array(fingerprints, np.float32),
         map_cloud=np.asarray(cloud.voxel_down_sample(0.3).points), loops=[], fingerprint_method="fast-histogram",
         weights_sha256=None,
     )  # fmt: skip
+    return route, origin, prior, fingerprinter
+
+
+@pytest.mark.slow
+def test_relocalization_end_to_end_with_kidnapping(tmp_path, town_map):
+    """Localize session 1 (other lateral line, changed world) in the town map: drive, be kidnapped 50 m
+    ahead (a jump in the log: odometry restarts), recover."""
+    from slam.config import PipelineConfig
+    from slam.relocalization.pipeline import RelocalizationPipeline
+    from slam.sim.simulate import DriveSimulator
+
+    route, origin, prior, fingerprinter = town_map
+    session1 = DriveSimulator(route, "vlp16", 1, seed=0)
     log = SimulatedLog(session1, np.r_[20:60, 110:150], origin, tmp_path / "log")
     config = PipelineConfig().finalize()
     config.reloc.particles = 1000
@@ -153,3 +163,21 @@ def test_relocalization_end_to_end_with_kidnapping(tmp_path):
     rows = (tmp_path / "reloc" / "status.csv").read_text().splitlines()
     assert rows[0].split(",")[:3] == ["frame", "stamp", "status"] and len(rows) == len(log) + 1
     assert len(np.loadtxt(tmp_path / "reloc" / "poses_kitti.txt")) == len(log)
+
+
+@pytest.mark.slow
+def test_a_drive_outside_the_map_cannot_localize(tmp_path, town_map):
+    """A drive through another procedural town: no convergence, 'cannot localize', never a tracked pose."""
+    from slam.config import PipelineConfig
+    from slam.relocalization.pipeline import RelocalizationPipeline
+    from slam.sim.routes import load_route
+    from slam.sim.simulate import DriveSimulator
+
+    _, _, prior, fingerprinter = town_map
+    elsewhere = DriveSimulator(load_route("procedural:11").poses[:40], "vlp16", 0, seed=11)
+    log = SimulatedLog(elsewhere, np.arange(40), np.eye(4), tmp_path / "log")
+    config = PipelineConfig().finalize()
+    config.reloc.particles = 1000
+    result = RelocalizationPipeline(log, prior, config, fingerprinter, out=tmp_path / "reloc").run()
+    assert set(result.statuses) == {SEARCHING} and not result.localized
+    assert result.summary["verdict"].startswith("cannot localize")

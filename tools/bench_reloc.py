@@ -8,7 +8,7 @@ top-1 / top-k variants. Prints per sequence and variant: success rate (converged
 of the truth to the end), distance and time to convergence (median, p95), tracking share (< 0.1 m and
 < 0.2 deg), MCL ms per frame; writes the localization probability vs distance travelled curve (PNG).
 
-  .venv/bin/python tools/bench_reloc.py --sequences 00 05 --starts 50 --frames 80 --cache bench_cache
+  .venv/bin/python tools/bench_reloc.py --routes kitti06 town --starts 50 --frames 60 --cache bench_cache
 """
 
 from __future__ import annotations
@@ -24,17 +24,27 @@ import numpy as np
 from locnet.inference import DEFAULT_WEIGHTS, load_fingerprinter
 from slam.config import PipelineConfig
 from slam.datasets import open_drive_log
+from slam.datasets.base import FrameRange
 from slam.map_io import PriorMap, load_prior_map
 from slam.odometry import Odometry
-from slam.relocalization.pipeline import CONVERGED, TRACKING, Relocalizer, ground_truth_in_map_frame
+from slam.relocalization.pipeline import (
+    CONVERGED,
+    TRACKING,
+    Relocalizer,
+    _first_pose,
+    ground_truth_in_map_frame,
+    keyframe_ground_truth,
+    map_consistent_ground_truth,
+    submap_source,
+)
 from slam.sim.simulate import simulate_drive
 from slam.types import pose_error, transform_points
 
 
-def simulated(cache: Path, sequence: str, session: int, sensor: str) -> Path:
-    out = cache / f"k{sequence}s{session}_{sensor}"
+def simulated(cache: Path, route: str, session: int, sensor: str, frames: str) -> Path:
+    out = cache / f"{route}s{session}_{sensor}_{frames.replace(':', '-')}"
     if not out.exists():
-        simulate_drive(f"kitti{sequence}", sensor, session, out, progress=True)
+        simulate_drive(route, sensor, session, out, frames=FrameRange.parse(frames), progress=True)
     return out
 
 
@@ -66,18 +76,18 @@ def _every(poses: np.ndarray, distance: float) -> np.ndarray:
 
 
 def session_inputs(log, config: PipelineConfig, fingerprinter):
-    """Per frame of the whole session: points (voxelized), fingerprint, odometry delta to the previous frame."""
+    """Per frame of the whole session: points (deskewed), fingerprint, odometry delta to the previous frame."""
     odometry = Odometry(config.odometry, config.data)
     frames = []
     for i in range(len(log)):
         frame = log[i]
         odometry.register_frame(frame)
-        frames.append((frame.points, fingerprinter(frame), odometry.last_delta if i else np.eye(4)))
+        frames.append((odometry.last_scan, fingerprinter(frame), odometry.last_delta if i else np.eye(4)))
     return frames
 
 
 def run_start(prior, inputs, gt, start, count, config, travelled):
-    relocalizer = Relocalizer(prior.keyframe_poses, prior.fingerprints, prior.map_cloud, config.reloc)
+    relocalizer = Relocalizer(prior.keyframe_poses, prior.fingerprints, prior.map_cloud, config.reloc, submap_source(prior))
     statuses, errors, mcl = [], [], []
     for i in range(start, min(start + count, len(inputs))):
         points, fingerprint, delta = inputs[i]
@@ -102,25 +112,27 @@ def run_start(prior, inputs, gt, start, count, config, travelled):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--sequences", nargs="+", default=["00", "02", "05", "06", "08"])
+    parser.add_argument("--routes", nargs="+", default=["kitti00", "kitti02", "kitti05", "kitti06", "kitti08"])
+    parser.add_argument("--sim-frames", default="::2", help="frames of each route to simulate (A:B:STEP)")
     parser.add_argument("--starts", type=int, default=50)
-    parser.add_argument("--frames", type=int, default=80, help="frames per start")
+    parser.add_argument("--frames", type=int, default=60, help="frames per start")
     parser.add_argument("--sensor", default="hdl64")
     parser.add_argument("--session", type=int, default=1)
     parser.add_argument("--top-k", nargs="+", type=int, default=[1, 3])
     parser.add_argument("--mapping", choices=["pipeline", "ground-truth"], default="pipeline")
     parser.add_argument("--cache", type=Path, default=Path("bench_cache"))
-    parser.add_argument("--plot", type=Path, default=Path("bench_reloc.png"))
+    parser.add_argument("--plot", type=Path, default=Path("tools/output/bench_reloc.png"))
+    parser.add_argument("--markdown", type=Path, default=Path("tools/output/bench_reloc.md"))
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     config = PipelineConfig().finalize()
     args.cache.mkdir(parents=True, exist_ok=True)
-    curves = {}
-    for sequence in args.sequences:
-        map_log = simulated(args.cache, sequence, 0, args.sensor)
-        query_log = simulated(args.cache, sequence, args.session, args.sensor)
+    curves, rows = {}, []
+    for route in args.routes:
+        map_log = simulated(args.cache, route, 0, args.sensor, args.sim_frames)
+        query_log = simulated(args.cache, route, args.session, args.sensor, args.sim_frames)
         if args.mapping == "pipeline":
-            map_dir = args.cache / f"map_k{sequence}_{args.sensor}"
+            map_dir = args.cache / f"map_{map_log.name}"
             if not map_dir.exists():
                 subprocess.run([str(Path(sys.executable).parent / "locnet-slam"), "map", str(map_log), "--out", str(map_dir)], check=True)
             prior = load_prior_map(map_dir)
@@ -129,28 +141,50 @@ def main() -> None:
             fingerprinter = load_fingerprinter("locnet" if DEFAULT_WEIGHTS.is_file() else "fast-histogram", None, config)
             prior = ground_truth_map(map_log, config, fingerprinter)
         log = open_drive_log(query_log, config.data)
-        gt = ground_truth_in_map_frame(log, prior.manifest)
+        gt = ground_truth_in_map_frame(log, prior.manifest, _first_pose(prior))
         if gt is None:
             raise SystemExit(f"{query_log}: no ground truth in the map frame (sim.json world_T_origin missing)")
+        keyframe_gt = keyframe_ground_truth(prior) if args.mapping == "pipeline" else prior.keyframe_poses
+        reference = map_consistent_ground_truth(gt, prior.keyframe_poses, keyframe_gt) if keyframe_gt is not None else gt
         started = time.perf_counter()
         inputs = session_inputs(log, config, fingerprinter)
         travelled = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1))]
-        print(f"kitti{sequence}: {len(log)} frames, {len(prior)} keyframes, inputs {time.perf_counter() - started:.0f} s")
+        print(f"{route}: {len(log)} frames, {len(prior)} keyframes, inputs {time.perf_counter() - started:.0f} s")
         starts = np.random.default_rng(args.seed).integers(0, max(len(log) - args.frames, 1), args.starts)
         for k in args.top_k:
             config.reloc.top_k = k
-            runs = [run_start(prior, inputs, gt, int(s), args.frames, config, travelled) for s in starts]
+            runs = [run_start(prior, inputs, reference, int(s), args.frames, config, travelled) for s in starts]
             done = [r for r in runs if r["converged"]]
             distances = np.array([r["distance"] for r in done]) if done else np.array([np.nan])
             success20 = np.mean([r["converged"] and r["success"] and r["distance"] <= 20.0 for r in runs])
             fine = np.mean([r["fine"] for r in done]) if done else float("nan")
             mcl_ms = 1000 * np.mean(np.concatenate([r["mcl"] for r in runs]))
-            print(
-                f"  top-{k}: converged {len(done)}/{len(runs)}, success within 20 m {100 * success20:.0f} %, "
-                f"distance to convergence median {np.median(distances):.1f} m p95 {np.percentile(distances, 95):.1f} m, "
-                f"tracking < 0.1 m & 0.2 deg {100 * fine:.1f} %, MCL {mcl_ms:.2f} ms/frame ({config.reloc.particles} particles)"
-            )
-            curves[f"kitti{sequence} top-{k}"] = [r["distance"] if r["converged"] and r["success"] else np.inf for r in runs]
+            row = {
+                "route": route, "frames": f"{len(log)} ({args.sim_frames}, {args.sensor})", "starts": len(runs),
+                "top-k": k, "converged": f"{len(done)}/{len(runs)}", "success within 20 m": f"{100 * success20:.0f} %",
+                "convergence median / p95 (m)": f"{np.median(distances):.1f} / {np.percentile(distances, 95):.1f}",
+                "tracking < 0.1 m & 0.2 deg": f"{100 * fine:.1f} %",
+                "MCL ms/frame": f"{mcl_ms:.2f} ({config.reloc.particles} particles)",
+            }  # fmt: skip
+            rows.append(row)
+            print("  " + ", ".join(f"{key}: {value}" for key, value in row.items()))
+            curves[f"{route} top-{k}"] = [r["distance"] if r["converged"] and r["success"] else np.inf for r in runs]
+    write_markdown(args, rows)
+    plot_curves(curves, args.plot)
+
+
+def write_markdown(args, rows: list[dict]) -> None:
+    command = "tools/bench_reloc.py " + " ".join(sys.argv[1:])
+    lines = [f"Command: `{command}` (map: {args.mapping}; errors against the truth expressed through the nearest "
+             "map keyframe, i.e. relative to the map's own drift)", "",
+             "| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(rows[0])]  # fmt: skip
+    lines += ["| " + " | ".join(str(v) for v in row.values()) + " |" for row in rows]
+    args.markdown.parent.mkdir(parents=True, exist_ok=True)
+    args.markdown.write_text("\n".join(lines) + "\n")
+    print(f"wrote {args.markdown}")
+
+
+def plot_curves(curves: dict, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -163,8 +197,9 @@ def main() -> None:
     plt.ylabel("localization probability")
     plt.legend()
     plt.grid(True)
-    plt.savefig(args.plot, dpi=120)
-    print(f"wrote {args.plot}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    plt.savefig(path, dpi=120)
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

@@ -47,7 +47,13 @@ def summary_table(summary: dict, out: Path) -> Table:
             f"median {summary['tracking_median_error_m']:.3f} m / {summary['tracking_median_error_deg']:.3f} deg; "
             f"{100 * summary['tracking_share_below_0.1m_0.2deg']:.1f} % below 0.1 m & 0.2 deg",
         )
-    elif not summary.get("gt"):
+    if "map_consistent_median_error_m" in summary:
+        table.add_row(
+            "error vs map-consistent truth",
+            f"median {summary['map_consistent_median_error_m']:.3f} m / {summary['map_consistent_median_error_deg']:.3f} deg; "
+            f"{100 * summary['map_consistent_share_below_0.1m_0.2deg']:.1f} % below 0.1 m & 0.2 deg",
+        )
+    if not summary.get("gt"):
         table.add_row("error vs ground truth", "no ground truth in the map frame for this log")
     table.add_row("MCL update", f"{summary['mcl_ms_per_frame']:.2f} ms/frame")
     table.add_row(

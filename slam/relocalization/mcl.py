@@ -142,18 +142,20 @@ class ParticleFilter:
     def step(self, delta_xy_yaw: tuple[float, float, float] | None, observed_xy: np.ndarray | None) -> Estimate:
         """One frame: predict by odometry, weight by the observation (None: no plausible match), estimate.
 
-        An inconsistent observation injects particles around the matches; after ``failures_to_lost``
-        consecutive ones (kidnapping) the filter spreads globally again.
+        An inconsistent observation injects particles around the matches. A converged filter shrugs off a
+        single wrong match, but ``failures_to_lost`` consecutive ones (kidnapping) make it spread globally
+        again. A filter still searching never spreads: its particles are spread already, so most observations
+        look inconsistent, and resetting it then would throw away the hypotheses it is building.
         """
         if delta_xy_yaw is not None:
             self.predict(*delta_xy_yaw)
         if observed_xy is not None:
             inconsistent = self.update(observed_xy) < self.config.min_consistency
             self.inconsistent_frames = self.inconsistent_frames + 1 if inconsistent else 0
-            if self.inconsistent_frames >= self.config.failures_to_lost:
-                self.spread_globally()
-            elif inconsistent and not self.converged:  # a converged filter shrugs off a single wrong match
+            if not self.converged and inconsistent:
                 self.inject_around(observed_xy, self.config.injection_share)
+            elif self.inconsistent_frames >= self.config.failures_to_lost:
+                self.spread_globally()
         estimate = self.estimate()
         self.frames_below_spread = self.frames_below_spread + 1 if self._tight(estimate) else 0
         return estimate

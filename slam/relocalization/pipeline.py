@@ -18,7 +18,7 @@ import os
 import shutil
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Protocol
 
@@ -124,12 +124,16 @@ class Relocalizer:
                 return FrameState(CONVERGED, refined.pose, estimate.spread, distance, seconds)
         return FrameState(SEARCHING, pose, estimate.spread, distance, seconds)
 
+    def lose(self) -> None:
+        """Forget the pose (a jump in the log): the next frames search globally."""
+        self.tracker = None
+        self.filter.spread_globally()
+
     def _track(self, points: np.ndarray, odometry_delta: np.ndarray | None, distance: float) -> FrameState:
         step = self.tracker.track(points, np.eye(4) if odometry_delta is None else odometry_delta)
         if not step.lost:
             return FrameState(TRACKING, step.pose, np.nan, distance, 0.0)
-        self.tracker = None
-        self.filter.spread_globally()
+        self.lose()
         return FrameState(LOST, step.pose, np.nan, distance, 0.0)
 
 
@@ -201,6 +205,37 @@ def ground_truth_in_map_frame(
     return map_T_world @ np.asarray(query["world_T_origin"], float) @ np.asarray(log.gt_poses, float)
 
 
+def keyframe_ground_truth(prior_map) -> np.ndarray | None:
+    """The true poses (K,4,4) of the map's keyframes in the map frame (None: unknown, e.g. not simulated)."""
+    from slam.datasets import open_drive_log
+
+    source = map_source_path(prior_map.manifest)
+    map_T_world = _map_T_world(prior_map.manifest, _first_pose(prior_map))
+    if source is None or map_T_world is None:
+        return None
+    try:
+        source_log = open_drive_log(source)
+    except (DataError, OSError):
+        return None
+    if source_log.gt_poses is None:
+        return None
+    selection = FrameRange.parse(prior_map.manifest.get("created", {}).get("frame_range"))
+    frames = selection.indices(len(source_log.gt_poses))[np.asarray(prior_map.keyframe_frames, int)]
+    world_T_origin = np.asarray(_sim_info(source)["world_T_origin"], float)
+    return map_T_world @ world_T_origin @ source_log.gt_poses[frames]
+
+
+def map_consistent_ground_truth(gt: np.ndarray, keyframe_poses: np.ndarray, keyframe_gt: np.ndarray) -> np.ndarray:
+    """GT re-expressed through the nearest map keyframe: map_pose_k @ inv(true_pose_k) @ gt.
+
+    A SLAM map carries its own drift (decimetres to metres over kilometres), so the pose a perfect localizer
+    finds in it differs from the global GT by the map's local error. Relative to the nearest keyframe the
+    truth is exact; this is the reference for tracking accuracy in a drifted map.
+    """
+    _, nearest = cKDTree(keyframe_gt[:, :3, 3]).query(gt[:, :3, 3])
+    return keyframe_poses[nearest] @ inv(keyframe_gt[nearest]) @ gt
+
+
 # --- the pipeline ---------------------------------------------------------------------------------------
 
 
@@ -233,6 +268,7 @@ class RelocResult:
     mcl_seconds: np.ndarray  # per searching frame
     travelled: np.ndarray  # odometry distance from the first frame, metres
     gt_poses: np.ndarray | None = None
+    map_consistent_gt_poses: np.ndarray | None = None  # GT through the nearest keyframe (see map_consistent_ground_truth)
     summary: dict = field(default_factory=dict)
 
     @property
@@ -271,6 +307,13 @@ def summarize(result: RelocResult, max_fingerprint_distance: float) -> dict:
             summary["tracking_median_error_deg"] = float(np.median(r))
             summary["tracking_share_below_0.1m_0.2deg"] = float(np.mean((t < 0.1) & (r < 0.2)))
             summary["tracking_share_below_1m_2deg"] = float(np.mean((t < 1.0) & (r < 2.0)))
+    if result.map_consistent_gt_poses is not None and np.isin(statuses, [CONVERGED, TRACKING]).any():
+        tracked = np.isin(statuses, [CONVERGED, TRACKING])
+        errors = np.array([pose_error(g, p) for g, p in zip(result.map_consistent_gt_poses[tracked], result.poses[tracked])])
+        t, r = errors[:, 0], np.degrees(errors[:, 1])
+        summary["map_consistent_median_error_m"] = float(np.median(t))
+        summary["map_consistent_median_error_deg"] = float(np.median(r))
+        summary["map_consistent_share_below_0.1m_0.2deg"] = float(np.mean((t < 0.1) & (r < 0.2)))
     return summary
 
 
@@ -319,8 +362,18 @@ class RelocalizationPipeline:
         for i, frame in iter_frames(self.log, self.config.data.on_bad_frame):
             odometry.register_frame(frame)
             delta = odometry.last_delta if states else None
+            jumped = delta is not None and np.linalg.norm(delta[:3, 3]) > self.config.reloc.max_odometry_step
+            if jumped:
+                # A jump in the log (kidnapping, a gap) leaves scan matching diverged: start it afresh here.
+                # The pose is unknown after it, too: drop tracking and search globally.
+                odometry = Odometry(self.config.odometry, self.config.data)
+                odometry.register_frame(frame)
+                delta = None
+                relocalizer.lose()
             distance += 0.0 if delta is None else float(np.linalg.norm(delta[:3, 3]))
-            state = relocalizer.step(frame.points, self.fingerprinter(frame), delta)
+            # The deskewed scan: raw points of a moving sensor sit up to one sweep's motion off the stamp pose.
+            state = relocalizer.step(odometry.last_scan, self.fingerprinter(frame), delta)
+            state = replace(state, status=LOST) if jumped else state
             states.append(state)
             indices.append(i)
             stamps.append(frame.stamp)
@@ -342,6 +395,11 @@ class RelocalizationPipeline:
             travelled=np.array(travelled),
             gt_poses=None if gt is None else gt[indices],
         )
+        keyframe_gt = None if gt is None else keyframe_ground_truth(self.prior_map)
+        if keyframe_gt is not None:
+            result.map_consistent_gt_poses = map_consistent_ground_truth(
+                result.gt_poses, self.prior_map.keyframe_poses, keyframe_gt
+            )
         result.summary = summarize(result, relocalizer.max_fingerprint_distance)
         if self.out is not None:
             self.write(result)

@@ -15,6 +15,7 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from slam.config import RelocConfig
+from slam.types import inv
 
 
 @dataclass(frozen=True)
@@ -120,15 +121,22 @@ class PoseTracker:
         self.registration = registration
         self.config = config
         self.pose = pose
+        self.motion = np.eye(4)  # the last map-tracked frame-to-frame motion
         self.failures = 0
 
     def track(self, points: np.ndarray, odometry_delta: np.ndarray) -> TrackStep:
-        predicted = self.pose @ odometry_delta
-        result = self.registration.register(
-            self.registration.prepare_scan(points), predicted, (self.config.icp_max_correspondence,)
-        )
-        jump = float(np.linalg.norm(result.pose[:3, 3] - predicted[:3, 3]))
-        ok = self.registration.accepts(result) and jump <= self.config.track_max_jump
-        self.pose = result.pose if ok else predicted
+        """Predict by odometry; when that fails the gates, by the last tracked motion (odometry can diverge
+        where the scene is degenerate for scan-to-scan matching, while the map still pins the pose)."""
+        scan = self.registration.prepare_scan(points)
+        for delta in (odometry_delta, self.motion):
+            predicted = self.pose @ delta
+            result = self.registration.register(scan, predicted, (self.config.icp_max_correspondence,))
+            jump = float(np.linalg.norm(result.pose[:3, 3] - predicted[:3, 3]))
+            ok = self.registration.accepts(result) and jump <= self.config.track_max_jump
+            if ok:
+                break
+        previous = self.pose
+        self.pose = result.pose if ok else self.pose @ odometry_delta
+        self.motion = inv(previous) @ self.pose if ok else self.motion
         self.failures = 0 if ok else self.failures + 1
         return TrackStep(self.pose, result.fitness, ok, self.failures >= self.config.failures_to_lost)

@@ -8,7 +8,9 @@
 - ``kitti00 kitti02 kitti05 kitti06 kitti08``: the real KITTI ground-truth trajectories (camera poses turned
   into LiDAR poses with the sequence's ``Tr``), from ``shared/data/kitti``, with consistent heights: the GPS/INS
   heights disagree by up to 5 m where 02 and 08 revisit a street (1 m on 00), which made the simulator build a
-  different road and buildings for each pass (see ``consistent_heights``). x, y and the rotations are KITTI's.
+  different road and buildings for each pass (see ``consistent_heights``); and with the sensor level on the
+  simulated road (``road_attitude``): KITTI's pitch and roll follow the real road, which the simulated one only
+  approximates. x, y and the heading are KITTI's.
 - any other string: a trajectory file (KITTI 12-number lines or TUM ``t x y z qx qy qz qw``).
 """
 
@@ -160,7 +162,27 @@ def _kitti_route(name: str) -> Route:
     Tr = read_calib_tr(root / "calib" / f"{calib}.txt")
     camera_poses, _ = read_trajectory_file(pose_file)
     stamps = np.loadtxt(root / "poses" / f"{sequence}_times.txt", ndmin=1)
-    return Route(name, consistent_heights(camera_to_lidar_poses(camera_poses, Tr)), stamps)
+    return Route(name, road_attitude(consistent_heights(camera_to_lidar_poses(camera_poses, Tr))), stamps)
+
+
+def road_attitude(poses: np.ndarray, baseline: float = 2.0) -> np.ndarray:
+    """``poses`` pitched with the route's own slope (over +-``baseline`` m of travel), without roll, same heading.
+
+    The simulated ground is the route's height profile, level across the street. KITTI's recorded attitude
+    leaves the sensor tilted 1.7-2.5 deg (median) against that ground, by an amount that changes with the driving
+    direction (the world frame is the first, tilted, LiDAR frame; GPS heights drift), and the ring histograms
+    of two scans of one place then differ as if they were 5-10 m apart, on reverse revisits above all.
+    """
+    xyz = poses[:, :3, 3]
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(xyz[:, :2], axis=0), axis=1))]
+    moving = np.r_[True, np.diff(s) > 1e-6]  # stops repeat s; np.interp needs it increasing
+    ahead, behind = np.minimum(s + baseline, s[-1]), np.maximum(s - baseline, 0.0)
+    rise = np.interp(ahead, s[moving], xyz[moving, 2]) - np.interp(behind, s[moving], xyz[moving, 2])
+    pitch = -np.arctan2(rise, np.maximum(ahead - behind, 1e-6))
+    yaw = np.arctan2(poses[:, 1, 0], poses[:, 0, 0])
+    out = poses.copy()
+    out[:, :3, :3] = Rotation.from_euler("ZY", np.column_stack([yaw, pitch])).as_matrix()
+    return out
 
 
 def consistent_heights(poses: np.ndarray, radius: float = 10.0, min_travel: float = 50.0) -> np.ndarray:
