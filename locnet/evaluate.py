@@ -2,7 +2,9 @@
 
 Protocol (documented choices):
 - Drives: the simulator's worlds around the real KITTI ground-truth trajectories 00/02/05/06/08 (HDL-64,
-  session 0, world seed ``eval.seed``), every ``eval.frame_step``-th scan. Training used other worlds.
+  session 0, world seed ``eval.seed``), every ``eval.frame_step``-th scan. Training used other worlds. The routes
+  keep KITTI's x, y and heading; heights agree at revisits and the sensor sits level on the simulated road
+  (``slam.sim.routes``): with KITTI's raw heights and attitude, revisits of 02 and 08 saw different worlds.
 - Table I/II: exhaustive matching of all scan pairs of one drive except those closer in time than
   ``eval.exclude_window_s``; a pair is a true match when the poses are within p metres; a pair is predicted a
   match when D_W <= tau; F1max over all tau. Scan Context uses its own column-shift distance, the other
@@ -58,11 +60,12 @@ def drive_descriptors(drive: Drive, representation: RepresentationConfig, cache_
     from slam.sim.routes import load_route
     from slam.sim.simulate import SIM_VERSION, DriveSimulator
 
-    key = hashlib.sha1(json.dumps([drive.name, SIM_VERSION, representation.model_dump()]).encode()).hexdigest()[:12]
-    path = Path(cache_dir) / "eval" / f"{drive.name}-{key}.npz"
+    route = load_route(drive.route)
+    # The route's poses are part of the key: a corrected trajectory must not reuse scans of the old one.
+    key = hashlib.sha1(json.dumps([drive.name, SIM_VERSION, representation.model_dump()]).encode() + route.poses.tobytes())
+    path = Path(cache_dir) / "eval" / f"{drive.name}-{key.hexdigest()[:12]}.npz"
     if path.is_file():
         return dict(np.load(path))
-    route = load_route(drive.route)
     simulator = DriveSimulator(route.poses, drive.sensor, drive.session, drive.seed, route.stamps)
     indices = np.arange(0, len(route), drive.step)
     columns: dict[str, list] = {"locnet": [], **{m: [] for m in HANDCRAFTED}}

@@ -5,8 +5,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
-from slam.sim.routes import consistent_heights, load_route
+from slam.sim.routes import consistent_heights, load_route, road_attitude
+from slam.sim.world import World
 from slam.sim.sensors import SensorProfile
 from slam.sim.simulate import DriveSimulator
 from slam.types import transform_points
@@ -51,3 +53,20 @@ def test_a_revisit_sees_the_same_world(route, first, later):
     close = np.linalg.norm(b - simulator.poses[later, :3, 3], axis=1) < 30.0
     gap, _ = cKDTree(a).query(b[close])
     assert np.median(gap) < 0.3, f"{route} {first}/{later}: the same place, median world-frame gap {np.median(gap):.2f} m"
+
+
+def test_road_attitude_sits_the_sensor_on_the_road():
+    # A 6 % climb recorded with a rolled, nose-up sensor: the simulated ground knows only the climb.
+    travelled = np.arange(0.0, 200.0, 1.0)
+    poses = np.tile(np.eye(4), (len(travelled), 1, 1))
+    poses[:, 0, 3], poses[:, 2, 3] = travelled, 0.06 * travelled
+    tilted = Rotation.from_euler("XY", [np.radians(2.0), np.radians(-5.0)]).as_matrix()
+    poses[:, :3, :3] = tilted
+    level = road_attitude(poses)
+    assert np.allclose(level[:, :3, 3], poses[:, :3, 3])
+    forward = level[:, :3, 0]
+    assert np.allclose(forward[:, 2] / np.linalg.norm(forward[:, :2], axis=1), 0.06, atol=1e-6)  # along the slope
+    assert np.allclose(level[:, 2, 1], 0.0, atol=1e-9)  # no roll
+    world = World(level)
+    ground = world.ground_height(level[100:101, :2, 3] + [[0.0, 3.0]])  # beside the sensor, across the street
+    assert abs(ground[0] - (level[100, 2, 3] - 1.73)) < 0.15

@@ -146,7 +146,9 @@ def test_failure_mid_run_leaves_no_output(tmp_path):
 @pytest.mark.skipif(not KITTI_POSES.is_file(), reason="shared KITTI poses not found at ../shared/data/kitti/poses")
 def test_kitti_route_is_the_lidar_trajectory():
     route = load_route("kitti00")
-    assert len(route) == 4541 and np.allclose(route.poses[0], np.eye(4), atol=1e-6)
+    # Starts at the origin heading along x; pitched with the simulated road, not KITTI's attitude (road_attitude).
+    assert len(route) == 4541 and np.allclose(route.poses[0, :3, 3], 0.0, atol=1e-6)
+    assert np.allclose(route.poses[0, :2, :2], np.eye(2), atol=1e-3) and route.poses[0, 2, 2] > np.cos(np.radians(3))
     steps = np.linalg.norm(np.diff(route.poses[:, :3, 3], axis=0), axis=1)
     assert 3000 < steps.sum() < 4500 and steps.max() < 2.0
     # the LiDAR's z axis points up (camera frame y points down)
