@@ -82,6 +82,11 @@ def reloc_row(result) -> dict:
     if "tracking_median_error_m" in s:
         row["median error (m / deg)"] = f"{s['tracking_median_error_m']:.3f} / {s['tracking_median_error_deg']:.2f}"
         row["< 0.1 m & 0.2 deg"] = f"{100 * s['tracking_share_below_0.1m_0.2deg']:.0f} %"
+    if "map_consistent_median_error_m" in s:  # truth through the nearest map keyframe: the map's own drift removed
+        row["median error vs map (m / deg)"] = (
+            f"{s['map_consistent_median_error_m']:.3f} / {s['map_consistent_median_error_deg']:.2f}"
+        )
+        row["vs map < 0.1 m & 0.2 deg"] = f"{100 * s['map_consistent_share_below_0.1m_0.2deg']:.0f} %"
     row["MCL ms/frame"] = round(s["mcl_ms_per_frame"], 2) if np.isfinite(s["mcl_ms_per_frame"]) else "-"
     return row
 
@@ -106,6 +111,8 @@ def write_demo_report(out: Path, map_result, reloc_runs, gt_poses, sensor: str, 
         mapping_rows(map_result),
         *mapping_figures(figures_dir, map_result, gt_poses),
         "## Relocalization (session 1 in the session-0 map)",
+        "Errors against the ground truth include the map's own drift (see its ATE above); errors *vs map* express "
+        "the truth through the nearest map keyframe, which is what matters for localizing within the map.",
         reloc_rows(reloc_runs),
     ]
     for start, result in reloc_runs:
