@@ -71,8 +71,9 @@ class Mode:
     tracking_frames: int
 
 
-# The full town drive 0:900:3 (300 frames, ~900 m) closes the town's first block at its end.
-FULL = Mode("full", "town", "0:900:3", "0:150:3", (75, 150, 300), (10**3, 10**4, 10**5, 10**6), 12, 60)
+# The whole town at 2 m per frame (809 frames, 1.6 km): revisits in both directions, as in `locnet-slam demo`.
+# (At 3 m per frame KISS-ICP breaks in the town's corners, so peers could not be compared there.)
+FULL = Mode("full", "town", "::2", "0:200:2", (200, 400, 809), (10**3, 10**4, 10**5, 10**6), 12, 60)
 QUICK = Mode("quick", "town", "0:120:3", "0:60:3", (20, 40), (10**3, 10**4, 10**5), 3, 15)
 
 

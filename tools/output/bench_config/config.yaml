@@ -18,8 +18,10 @@ odometry:
   initial_threshold: 2.0
   min_motion_th: 0.1
   deskew: true
+  stamp_gap_factor: 1.5
+  min_horizontal_constraint: 0.02
 keyframes:
-  distance: 2.0
+  distance: 3.0
   rotation_deg: 15.0
   submap_frames: 5
   submap_voxel: 0.5
@@ -110,6 +112,7 @@ reloc:
   track_min_fitness: 0.5
   track_max_jump: 1.0
   failures_to_lost: 3
+  max_odometry_step: 5.0
   seed: 0
 viz:
   rerun: 'off'
