@@ -10,13 +10,9 @@ from pathlib import Path
 from typing import Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from locnet.config import ModelConfig, RepresentationConfig, TrainConfig
-
-
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+from locnet.config import ModelConfig, RepresentationConfig, TrainConfig, _Section
 
 
 class DataConfig(_Section):
