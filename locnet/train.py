@@ -136,6 +136,8 @@ class Trainer:
         distance = torch.linalg.vector_norm(fingerprints[row[pairs[:, 0]]] - fingerprints[row[pairs[:, 1]]], dim=1)
         loss = float(contrastive_loss(distance, pairs[:, 2], self.config.margin))
         i, j = candidate_pairs(self.data.stamps[members], self.data.logs[members], self.exclude_window_s)
+        if not len(i):  # a validation stretch shorter than exclude_window_s has no revisit to calibrate on
+            return loss, float("nan"), float("nan")
         curve = pair_curve(euclidean_pair_distances(fingerprints.numpy(), i, j), self.data.positions[members], i, j,
                            self.config.positive_radius)  # fmt: skip
         return loss, curve.f1max, curve.best_threshold

@@ -47,6 +47,16 @@ class OdometryConfig(_Section):
     min_horizontal_constraint: float = Field(
         0.02, ge=0.0, description="scans whose surface normals pin some horizontal direction less than this are featureless"
     )
+    # Odometry jumps: frame-to-frame motion beyond any vehicle's (KISS-ICP lost track), reported as warnings.
+    max_speed: float = Field(50.0, gt=0.0, description="odometry faster than this between two frames is a jump (m/s)")
+    max_acceleration: float = Field(
+        50.0, gt=0.0, description="... or a velocity change between consecutive frames faster than this (m/s^2; 5 g)"
+    )
+    max_rotation_rate_deg: float = Field(180.0, gt=0.0, description="... or a rotation faster than this (deg/s)")
+    match_distance: float = Field(1.0, gt=0.0, description="a scan point this far from the previous scan is unmatched (m)")
+    max_unmatched_fraction: float = Field(
+        0.5, gt=0.0, le=1.0, description="more unmatched points than this (voxelized; ~0.15 normally): registration failed"
+    )
 
 
 class KeyframeConfig(_Section):
@@ -132,6 +142,21 @@ class RelocConfig(_Section):
     converged_spread: float = Field(2.0, description="converged when the weighted position spread is below this (m)")
     converged_yaw_spread_deg: float = Field(10.0, description="... and the circular yaw spread below this (deg)")
     min_frames: int = Field(5, description="frames before convergence may be declared")
+    heading_search: bool = Field(
+        True,
+        description="once the position has converged (spread criterion on x, y alone), find the heading by a yaw "
+        "search of the scan against the map plus ICP instead of waiting for travel to reveal it",
+    )
+    heading_spread: float = Field(
+        8.0, description="the heading search starts once the weighted position spread is below this (m): ICP's wide "
+        "first pass reaches a few metres, and the observations (keyframes metres apart) keep the spread near sigma"
+    )
+    heading_min_frames: int = Field(1, description="... for this many consecutive frames (the heading search's own gates guard it)")
+    heading_steps: int = Field(36, description="coarse yaws scored by the heading search")
+    heading_hypotheses: int = Field(3, description="best coarse yaws refined by ICP; passing ones must agree")
+    heading_samples: int = Field(2000, description="scan structure points scored per coarse yaw")
+    heading_radius: float = Field(2.0, description="a scored point counts when a map point is within this (m)")
+    heading_min_fitness: float = Field(0.6, description="ICP fitness the heading search needs (stricter than tracking)")
     icp_voxel: float = Field(0.5, description="scan voxel size before ICP against the map (m)")
     icp_max_correspondence: float = 1.0
     icp_max_rmse: float = Field(0.4, description="ICP inlier RMSE gate (m)")

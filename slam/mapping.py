@@ -2,7 +2,8 @@
 
 Per frame: odometry -> keyframe? -> fingerprint -> loop candidates -> verification -> iSAM2 update -> viz.
 At the end: batch optimization, then the prior map folder (``slam.map_io``). Fingerprints, candidate
-search, verification and graph updates only run at keyframes, so the per-frame cost is KISS-ICP's.
+search, verification and graph updates only run at keyframes, so the per-frame cost is KISS-ICP's plus
+one voxelization of the scan (shared by the submaps and the odometry health check).
 """
 
 from __future__ import annotations
@@ -11,15 +12,17 @@ import time
 from collections import defaultdict
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import torch
 
 from slam.config import PipelineConfig
 from slam.datasets.base import DriveLog
 from slam.datasets.scans import iter_frames
-from slam.keyframes import KeyframeSelector
+from slam.keyframes import KeyframeSelector, voxelize
 from slam.loop_closure import LoopDetector
 from slam.map_io import build_map_cloud, frame_poses_from_keyframes, save_prior_map
 from slam.metrics import absolute_trajectory_error, kitti_drift
@@ -27,7 +30,7 @@ from slam.odometry import Odometry
 from slam.odometry_health import OdometryHealth
 from slam.pose_graph import PoseGraph
 from slam.types import DataError, Frame, Keyframe, LoopClosure, inv, transform_points
-from slam.verification import LoopVerifier
+from slam.verification import LoopVerifier, PreparedSubmap
 from slam.viz import Visualizer
 
 
@@ -104,13 +107,23 @@ class MappingPipeline:
         self.timings[stage] += time.perf_counter() - started
 
     def run(self) -> MappingResult:
+        # One scan per keyframe is a tiny network input: a second torch thread only adds OpenMP spin-waits,
+        # which on a busy 2-core machine turned ~2 ms inferences into ~150 ms ones.
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            return self._run()
+        finally:
+            torch.set_num_threads(threads)
+
+    def _run(self) -> MappingResult:
         started = time.perf_counter()
         if self.log.gt_poses is not None:
             self.viz.log_trajectory("slam/ground_truth", inv(self.log.gt_poses[0]) @ self.log.gt_poses)
         for index, frame in iter_frames(self.log, self.config.data.on_bad_frame, on_skip=self._skip):
-            pose = self._track(frame)
+            pose, scan = self._track(frame)
             with self._timed("odometry health"):
-                self.health.check(index, frame.stamp, self.odometry.last_scan)
+                self.health.check(index, frame.stamp, scan, pose)
             if self.selector.is_keyframe(pose):
                 keyframe = self._new_keyframe(index, frame, pose)
                 closures = self._close_loops(keyframe)
@@ -153,7 +166,8 @@ class MappingPipeline:
         self.odometry_poses.append(self.odometry_poses[-1] if self.odometry_poses else np.eye(4))
         self.stamps.append(np.nan)
 
-    def _track(self, frame: Frame) -> np.ndarray:
+    def _track(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+        """The frame's odometry pose and its deskewed scan voxelized at the submap voxel size."""
         with self._timed("odometry"):
             pose = self.odometry.register_frame(frame)
         if self.odometry_poses:
@@ -161,8 +175,10 @@ class MappingPipeline:
         self.odometry_poses.append(pose)
         self.stamps.append(frame.stamp)
         with self._timed("submaps"):
-            self.selector.add_scan(pose, self.odometry.last_scan)
-        return pose
+            # Voxelized once, uncropped: the submaps crop it, the health check uses all of it.
+            scan = voxelize(self.odometry.last_scan, self.config.keyframes.submap_voxel)
+            self.selector.add_scan(pose, scan)
+        return pose, scan
 
     def _new_keyframe(self, index: int, frame: Frame, pose: np.ndarray) -> Keyframe:
         with self._timed("submaps"):
@@ -185,13 +201,22 @@ class MappingPipeline:
         if keyframe.id - self.last_loop_keyframe < self.config.loops.min_loop_interval:
             return []
         closures = []
+        prepared: dict[int, PreparedSubmap] = {}  # the query's normals etc. serve all of its candidates
+
+        def prepared_submap(keyframe_id: int) -> PreparedSubmap:  # verify calls it only past the odometry gate
+            if keyframe_id not in prepared:
+                prepared[keyframe_id] = self.verifier.prepare(self.keyframes[keyframe_id].submap)
+            return prepared[keyframe_id]
+
         for candidate in candidates[: self.config.loops.max_verifications]:
             match = self.keyframes[candidate.match]
             # The graph's current estimate already holds earlier loops: only drift since then should remain.
             predicted = inv(self.graph.pose(match.id)) @ self.graph.pose(keyframe.id)
             travelled = self.travelled - self.keyframe_travel[match.id]
             with self._timed("verification"):
-                closure = self.verifier.verify(candidate, keyframe.submap, match.submap, predicted, travelled)
+                closure = self.verifier.verify(
+                    candidate, partial(prepared_submap, keyframe.id), partial(prepared_submap, match.id), predicted, travelled
+                )
             closures.append(closure)
             if closure.accepted:
                 self.graph.add_loop(closure.query, closure.match, closure.match_T_query)

@@ -3,6 +3,10 @@
 KISS-ICP reports no failure of its own: on a featureless stretch (only ground: nothing pins the motion along
 the road) or across dropped frames (a time and position gap the constant-velocity guess cannot bridge) it
 returns a pose anyway. Both are cheap to spot from the input: the scan's surface normals and the stamps.
+When it does lose track, the output shows it: the frame-to-frame motion jumps to a speed, rotation rate or
+velocity change no vehicle has (a scan from elsewhere, ICP in a wrong minimum), or ICP stays put while the
+scene jumps (spliced logs: most of the scan, placed by the odometry, lands away from the previous scan). The
+pipeline keeps KISS-ICP's poses; the warnings say which frames to distrust.
 """
 
 from __future__ import annotations
@@ -11,16 +15,18 @@ from collections import defaultdict
 
 import numpy as np
 import open3d as o3d
+from scipy.spatial import cKDTree
 
 from slam.config import OdometryConfig
+from slam.types import inv, transform_points
 
 _MIN_INTERVALS = 3  # frame intervals seen before the median period is trusted
+_MATCH_SAMPLES = 1000  # scan points checked against the previous scan: the fraction to +-1.6 %, in ~1 ms
 
 
-def horizontal_constraint(points: np.ndarray, voxel: float) -> float:
-    """How well a scan's surfaces pin the horizontal motion: the smaller eigenvalue of the mean outer product
-    of the normals' horizontal parts. ~0.3 in a street with buildings, ~0.001 on bare ground."""
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).voxel_down_sample(voxel)
+def horizontal_constraint(cloud: o3d.geometry.PointCloud) -> float:
+    """How well a (voxelized) scan's surfaces pin the horizontal motion: the smaller eigenvalue of the mean
+    outer product of the normals' horizontal parts. ~0.3 in a street with buildings, ~0.001 on bare ground."""
     if len(cloud.points) < 10:
         return 0.0
     cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(10))
@@ -29,8 +35,8 @@ def horizontal_constraint(points: np.ndarray, voxel: float) -> float:
 
 
 class OdometryHealth:
-    """``check(index, stamp, scan)`` per tracked frame, ``skipped(index, reason)`` per bad one; ``warnings()``
-    lists each problem once, with consecutive frames merged into ranges."""
+    """``check(index, stamp, scan, pose)`` per tracked frame (``pose``: its odometry pose), ``skipped(index,
+    reason)`` per bad one; ``warnings()`` lists each problem once, with consecutive frames merged into ranges."""
 
     def __init__(self, config: OdometryConfig):
         self.config = config
@@ -39,23 +45,51 @@ class OdometryHealth:
         self.last: tuple[int, float] | None = None  # (index, stamp) of the previous tracked frame
         self.events: dict[str, list[tuple[int, str]]] = defaultdict(list)  # kind -> (frame, detail)
         self.featureless: list[tuple[int, float]] = []  # (frame, horizontal constraint)
+        self.last_pose: np.ndarray | None = None
+        self.last_velocity: np.ndarray | None = None  # m/s, in the previous frame's axes
+        self.jumps: list[tuple[int, float, float, float]] = []  # (frame, m/s, m/s^2, deg/s)
+        self.last_tree: cKDTree | None = None  # the previous tracked scan, voxelized
+        self.unmatched: list[tuple[int, float]] = []  # (frame, fraction of its scan away from the previous one)
 
-    def check(self, index: int, stamp: float, scan: np.ndarray) -> None:
+    def check(self, index: int, stamp: float, scan: np.ndarray, pose: np.ndarray) -> None:
         if self.last is not None:
             previous, previous_stamp = self.last
             interval = stamp - previous_stamp
             if not interval > 0:
                 self.events["stamp"].append((index, f"stamp {stamp:.3f} s is not after frame {previous}'s {previous_stamp:.3f} s"))
-            elif len(self.intervals) >= _MIN_INTERVALS and interval > self.config.stamp_gap_factor * np.median(self.intervals):
-                self.events["gap"].append(
-                    (index, f"{interval:.2f} s after frame {previous} (median period {np.median(self.intervals):.2f} s)")
-                )
-            if interval > 0:
+            else:
+                self._check_motion(index, interval, pose)
+                if len(self.intervals) >= _MIN_INTERVALS and interval > self.config.stamp_gap_factor * np.median(self.intervals):
+                    self.events["gap"].append(
+                        (index, f"{interval:.2f} s after frame {previous} (median period {np.median(self.intervals):.2f} s)")
+                    )
                 self.intervals.append(interval)
-        self.last = (index, stamp)
-        constraint = horizontal_constraint(scan, self.voxel)
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(scan)).voxel_down_sample(self.voxel)
+        points = np.asarray(cloud.points)
+        if self.last_tree is not None and len(points):
+            sample = points[:: max(1, len(points) // _MATCH_SAMPLES)]
+            distance, _ = self.last_tree.query(transform_points(inv(self.last_pose) @ pose, sample),
+                                               distance_upper_bound=self.config.match_distance)  # fmt: skip
+            unmatched = float(np.mean(np.isinf(distance)))
+            if unmatched > self.config.max_unmatched_fraction:
+                self.unmatched.append((index, unmatched))
+        self.last, self.last_pose, self.last_tree = (index, stamp), pose, cKDTree(points) if len(points) else None
+        constraint = horizontal_constraint(cloud)
         if constraint < self.config.min_horizontal_constraint:
             self.featureless.append((index, constraint))
+
+    def _check_motion(self, index: int, interval: float, pose: np.ndarray) -> None:
+        """Speed, velocity change and rotation rate since the previous tracked frame against what a vehicle can do.
+        Velocities are compared in each frame's own axes, so a turn is no velocity change."""
+        delta = inv(self.last_pose) @ pose
+        velocity = delta[:3, 3] / interval
+        rotation = np.degrees(np.arccos(np.clip((np.trace(delta[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))) / interval
+        speed = float(np.linalg.norm(velocity))
+        acceleration = 0.0 if self.last_velocity is None else float(np.linalg.norm(velocity - self.last_velocity)) / interval
+        self.last_velocity = velocity
+        config = self.config
+        if speed > config.max_speed or acceleration > config.max_acceleration or rotation > config.max_rotation_rate_deg:
+            self.jumps.append((index, speed, acceleration, rotation))
 
     def skipped(self, index: int, reason: str) -> None:
         self.events["skipped"].append((index, reason))
@@ -64,23 +98,40 @@ class OdometryHealth:
         out = [f"frame {i} skipped: {reason}" for i, reason in self.events["skipped"]]
         out += [f"frame {i}: {detail}: dropped frames? odometry may have lost track" for i, detail in self.events["gap"]]
         out += [f"frame {i}: {detail}" for i, detail in self.events["stamp"]]
-        for first, last, worst in _ranges(self.featureless):
+        for first, last, rows in _runs(self.featureless):
             frames = f"frame {first}" if first == last else f"frames {first}-{last}"
+            worst = min(row[1] for row in rows)
             out.append(
                 f"{frames}: featureless scans (horizontal constraint down to {worst:.4f}, "
                 f"below {self.config.min_horizontal_constraint}): "
                 "odometry may slide along the road"
             )
+        for first, last, rows in _runs(self.jumps):
+            frames = f"frame {first}" if first == last else f"frames {first}-{last}"
+            speed, acceleration, rotation = np.max([row[1:] for row in rows], axis=0)
+            config = self.config
+            out.append(
+                f"{frames}: odometry jumped (up to {speed:.1f} m/s, {acceleration:.0f} m/s^2, {rotation:.0f} deg/s; limits "
+                f"{config.max_speed:g} m/s, {config.max_acceleration:g} m/s^2, {config.max_rotation_rate_deg:g} deg/s): "
+                "KISS-ICP probably lost track; its poses were kept, the map may be misaligned from here"
+            )
+        for first, last, rows in _runs(self.unmatched):
+            frames = f"frame {first}" if first == last else f"frames {first}-{last}"
+            out.append(
+                f"{frames}: registration failed ({max(row[1] for row in rows):.0%} of the scan lands farther than "
+                f"{self.config.match_distance:g} m from the previous one, limit {self.config.max_unmatched_fraction:.0%}): "
+                "the scene jumped or ICP stopped in a wrong minimum; the odometry poses were kept, "
+                "the map may be misaligned from here"
+            )
         return out
 
 
-def _ranges(events: list[tuple[int, float]]) -> list[tuple[int, int, float]]:
-    """Consecutive frame indices merged: (first, last, the lowest value)."""
-    out: list[tuple[int, int, float]] = []
-    for index, value in events:
-        if out and index == out[-1][1] + 1:
-            first, _, worst = out[-1]
-            out[-1] = (first, index, min(worst, value))
+def _runs(rows: list[tuple]) -> list[tuple[int, int, list[tuple]]]:
+    """Rows whose first item (a frame index) follows the previous row's, grouped: (first, last, rows)."""
+    out: list[tuple[int, int, list[tuple]]] = []
+    for row in rows:
+        if out and row[0] == out[-1][1] + 1:
+            out[-1] = (out[-1][0], row[0], out[-1][2] + [row])
         else:
-            out.append((index, index, value))
+            out.append((row[0], row[0], [row]))
     return out

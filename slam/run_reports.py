@@ -49,8 +49,14 @@ def mapping_rows(result) -> list[dict]:
     return [row]
 
 
+def mapping_warnings(result) -> list[str]:
+    """The frames the run went on past (skipped, featureless, dropped, odometry jumps): where to look first."""
+    return ["## Warnings\n\n" + "\n".join(f"- {warning}" for warning in result.warnings)] if result.warnings else []
+
+
 def write_mapping_report(folder: Path, result, gt_poses: np.ndarray | None) -> Path:
-    return write_report(folder, "Mapping report", [mapping_rows(result), *mapping_figures(folder, result, gt_poses)])
+    blocks = [mapping_rows(result), *mapping_warnings(result), *mapping_figures(folder, result, gt_poses)]
+    return write_report(folder, "Mapping report", blocks)
 
 
 def reloc_errors(result) -> tuple[np.ndarray, np.ndarray] | None:

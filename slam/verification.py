@@ -25,9 +25,16 @@ LocNet fingerprints are rotation invariant, so a candidate says nothing about th
      a row of look-alike facades: there ICP stops wherever it starts along the unconstrained direction,
      with a good fitness. These wrong-but-tight loops (0.5-3 m off) are what the simulated revisits
      produced; a well-constrained match has one basin and passes.
+
+Everything that depends on one submap alone (normals, the ground-free structure, its kd-tree, the
+coarse-pass cloud) is computed once per submap (``prepare``) and shared by the registration, the
+stability restarts and every candidate the submap takes part in.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import open3d as o3d
@@ -45,6 +52,17 @@ def _cloud(points: np.ndarray, normal_radius: float) -> o3d.geometry.PointCloud:
     return cloud
 
 
+@dataclass
+class PreparedSubmap:
+    """One submap ready for verification (``LoopVerifier.prepare``)."""
+
+    cloud: o3d.geometry.PointCloud  # every point, with normals: the ICP source or target
+    coarse: o3d.geometry.PointCloud  # ``cloud`` voxelized at coarse_radius / 2: the wide first ICP passes
+    structure: np.ndarray  # (S, 3) the non-ground points: yaw score and fitness
+    structure_cloud: o3d.geometry.PointCloud  # the same, for open3d's fitness evaluation (as a query)
+    structure_tree: cKDTree  # the same, for the coarse yaw score (as a match)
+
+
 class LoopVerifier:
     def __init__(self, config: VerificationConfig):
         self.config = config
@@ -53,12 +71,29 @@ class LoopVerifier:
         else:
             self._estimation = reg.TransformationEstimationPointToPlane()
 
-    def coarse_yaws(self, query: np.ndarray, match: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Yaw hypotheses (radians, best first) and their overlap scores, on structure (non-ground) points."""
+    def prepare(self, points: np.ndarray) -> PreparedSubmap:
+        """The per-submap part of verification, to compute once and pass to ``verify`` any number of times."""
+        c = self.config
+        cloud = _cloud(points, c.normal_radius)
+        structure = self.structure(points)
+        return PreparedSubmap(
+            cloud=cloud,
+            coarse=cloud.voxel_down_sample(c.coarse_radius / 2),  # the wide first pass needs few points
+            structure=structure,
+            structure_cloud=o3d.geometry.PointCloud(o3d.utility.Vector3dVector(structure)),
+            structure_tree=cKDTree(structure),
+        )
+
+    def _prepared(self, submap: np.ndarray | PreparedSubmap) -> PreparedSubmap:
+        return submap if isinstance(submap, PreparedSubmap) else self.prepare(submap)
+
+    def coarse_yaws(self, query: np.ndarray, match: np.ndarray | cKDTree) -> tuple[np.ndarray, np.ndarray]:
+        """Yaw hypotheses (radians, best first) and their overlap scores, on structure (non-ground) points;
+        ``match``: its structure points or their kd-tree."""
         c = self.config
         rng = np.random.default_rng(0)  # a fixed subsample: verification must be repeatable
         sample = query[rng.choice(len(query), size=min(len(query), c.coarse_samples), replace=False)]
-        tree = cKDTree(match)
+        tree = match if isinstance(match, cKDTree) else cKDTree(match)
         yaws = np.arange(c.yaw_steps) * (2 * np.pi / c.yaw_steps)
         scores = np.empty(len(yaws))
         for i, yaw in enumerate(yaws):
@@ -79,15 +114,14 @@ class LoopVerifier:
         keep[inliers] = False
         return np.asarray(points, dtype=np.float64)[keep]
 
-    def register(self, query: np.ndarray, match: np.ndarray) -> tuple[np.ndarray, float, float, float]:
+    def register(
+        self, query: np.ndarray | PreparedSubmap, match: np.ndarray | PreparedSubmap
+    ) -> tuple[np.ndarray, float, float, float]:
         """match_T_query, fitness and inlier RMSE (of the query's structure points), and the start yaw."""
         c = self.config
-        source = _cloud(query, c.normal_radius)
-        coarse_source = source.voxel_down_sample(c.coarse_radius / 2)  # the wide first pass needs few points
-        target = _cloud(match, c.normal_radius)
-        query_structure = self.structure(query)
-        structure_source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(query_structure))
-        yaws, _ = self.coarse_yaws(query_structure, self.structure(match))
+        query, match = self._prepared(query), self._prepared(match)
+        source, coarse_source, target = query.cloud, query.coarse, match.cloud
+        yaws, _ = self.coarse_yaws(query.structure, match.structure_tree)
         criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-4, relative_rmse=1e-4, max_iteration=c.icp_iterations)
         best = None
         for yaw in yaws[: c.yaw_hypotheses]:
@@ -98,7 +132,7 @@ class LoopVerifier:
             result = reg.registration_icp(
                 source, target, c.max_correspondence, coarse.transformation, self._estimation, criteria
             )
-            score = reg.evaluate_registration(structure_source, target, c.max_correspondence, result.transformation)
+            score = reg.evaluate_registration(query.structure_cloud, target, c.max_correspondence, result.transformation)
             if best is None or score.fitness > best[1].fitness:
                 best = (result, score, yaw)
             if score.fitness >= c.min_fitness:  # hypotheses come best first: a passing one ends the search
@@ -106,10 +140,13 @@ class LoopVerifier:
         result, score, yaw = best
         return np.array(result.transformation), float(score.fitness), float(score.inlier_rmse), float(yaw)
 
-    def instability(self, query: np.ndarray, match: np.ndarray, match_T_query: np.ndarray) -> tuple[float, float]:
+    def instability(
+        self, query: np.ndarray | PreparedSubmap, match: np.ndarray | PreparedSubmap, match_T_query: np.ndarray
+    ) -> tuple[float, float]:
         """Largest (metres, degrees) by which ICP restarted from perturbed starts misses ``match_T_query``."""
         c = self.config
-        source, target = _cloud(query, c.normal_radius), _cloud(match, c.normal_radius)
+        query, match = self._prepared(query), self._prepared(match)
+        source, coarse_source, target = query.cloud, query.coarse, match.cloud
         criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=2 * c.icp_iterations)
         d, turn = c.stability_shift, np.radians(c.stability_yaw_deg)
         # Shifts in the match frame, yaw about the query's own origin.
@@ -118,7 +155,7 @@ class LoopVerifier:
         worst_t = worst_r = 0.0
         for start in starts:
             # The same two passes as register(): wide first so a shifted start can reach the basin.
-            coarse = reg.registration_icp(source, target, c.coarse_radius, start, self._estimation, criteria)
+            coarse = reg.registration_icp(coarse_source, target, c.coarse_radius, start, self._estimation, criteria)
             fine = reg.registration_icp(source, target, c.max_correspondence, coarse.transformation, self._estimation, criteria)
             t, r = pose_error(match_T_query, np.array(fine.transformation))
             worst_t, worst_r = max(worst_t, t), max(worst_r, float(np.degrees(r)))
@@ -129,12 +166,15 @@ class LoopVerifier:
     def verify(
         self,
         candidate: LoopCandidate,
-        query_submap: np.ndarray,
-        match_submap: np.ndarray,
+        query_submap: np.ndarray | PreparedSubmap | Callable[[], PreparedSubmap],
+        match_submap: np.ndarray | PreparedSubmap | Callable[[], PreparedSubmap],
         odometry_match_T_query: np.ndarray,
         travelled: float,
     ) -> LoopClosure:
-        """Register the submaps and apply the gates; ``travelled``: odometry distance from match to query (m)."""
+        """Register the submaps and apply the gates; ``travelled``: odometry distance from match to query (m).
+
+        A submap may come as points, prepared (``prepare``), or a callable giving it prepared: called only
+        when the cheap odometry gate lets the candidate through to ICP."""
         c = self.config
         allowed = c.max_odometry_disagreement * travelled + c.odometry_slack
         predicted_offset = float(np.linalg.norm(odometry_match_T_query[:3, 3]))
@@ -145,6 +185,7 @@ class LoopVerifier:
                 f"odometry puts the places {predicted_offset:.0f} m apart (> {allowed + c.max_loop_offset:.0f} m)",
                 {"travelled": travelled},
             )
+        query_submap, match_submap = (s() if callable(s) else self._prepared(s) for s in (query_submap, match_submap))
         match_T_query, fitness, rmse, yaw = self.register(query_submap, match_submap)
         correction = float(np.linalg.norm((inv(odometry_match_T_query) @ match_T_query)[:3, 3]))
         offset = float(np.linalg.norm(match_T_query[:3, 3]))

@@ -55,6 +55,27 @@ def test_tracker_corrects_odometry_and_detects_failure(kitti_scan, registration)
     assert [s.lost for s in steps] == [False] * (config.failures_to_lost - 1) + [True]
 
 
+def test_heading_search_finds_an_unknown_heading(kitti_scan, registration):
+    """Known place, unknown heading (what range-only MCL knows first): the yaw search plus ICP finds it."""
+    truth = se2_to_se3(1.0, 0.5, np.radians(137.0))
+    query = transform_points(inv(truth), kitti_scan)
+    found = registration.find_heading(query, lambda yaw: se2_to_se3(0.0, 0.0, yaw))  # position 1.1 m off
+    assert found is not None
+    t, r = pose_error(truth, found.pose)
+    assert t < 0.1 and np.degrees(r) < 0.3
+
+
+def test_heading_search_refuses_a_symmetric_street():
+    """Two long parallel walls look the same driving either way: two passing headings, so no answer."""
+    rng = np.random.default_rng(0)
+    along = rng.uniform(-40.0, 40.0, 20000)
+    wall = np.column_stack([along, np.where(rng.random(20000) < 0.5, -6.0, 6.0), rng.uniform(-1.5, 3.0, 20000)])
+    ground = np.column_stack([rng.uniform(-40, 40, 20000), rng.uniform(-6, 6, 20000), np.full(20000, -1.7)])
+    street = np.vstack([wall, ground])
+    registration = MapRegistration(street, RelocConfig())
+    assert registration.find_heading(street, lambda yaw: se2_to_se3(0.0, 0.0, yaw + 0.3)) is None
+
+
 def test_relocalizer_converges_tracks_and_refuses_unknown_places(kitti_scan):
     """One real scan as the whole 'map': keyframes along a street, each with a distinct fingerprint."""
     import open3d as o3d

@@ -240,3 +240,26 @@ def test_relocalization_is_deterministic(log, locnet_map, tmp_path):
         outputs.append({name: (tmp_path / run / name).read_text() for name in ("status.csv", "poses_kitti.txt")})
     assert outputs[0] == outputs[1]
     assert len(outputs[0]["status.csv"].splitlines()) == 9
+
+
+def test_bad_training_scan_stops_or_is_skipped_and_reported(log, tmp_path):
+    bad = corrupt_copy(log, tmp_path, "truncated")
+    cache = tmp_path / "cache"
+    tiny = [*("--epochs", "1"), *(item for setting in ("train.batch_size=8", "train.threads=1", "train.validation_fraction=0.5",
+            "train.positive_radius=1.5", "train.negative_radius=2.5", "eval.exclude_window_s=0.05") for item in ("--set", setting))]  # fmt: skip
+    stopped = invoke("train", "--data", bad, "--out", tmp_path / "stopped.pt", "--cache", cache, *tiny)
+    assert_clean_failure(stopped, f"{bad}", f"{BAD:06d}.bin", "not a multiple of 16")
+    assert not (tmp_path / "stopped.pt").exists()
+
+    for run in ("first", "cached"):  # the second run reuses the representation cache the first one wrote
+        out = tmp_path / f"{run}.pt"
+        skipped = invoke("train", "--data", bad, "--out", out, "--cache", cache, "--set", "data.on_bad_frame=skip", *tiny)
+        assert skipped.exit_code == 0, skipped.output
+        assert f"{FRAMES - 1} scans" in skipped.output
+        warnings = [line for line in skipped.output.splitlines() if line.startswith("warning:")]
+        assert len(warnings) == 1 and f"frame {BAD} skipped" in warnings[0] and f"{BAD:06d}.bin" in warnings[0], skipped.output
+        assert load_checkpoint(out).epoch == 1
+
+    # a cache holding a skipped frame does not let an error-mode run through
+    again = invoke("train", "--data", bad, "--out", tmp_path / "again.pt", "--cache", cache, *tiny)
+    assert_clean_failure(again, f"{BAD:06d}.bin", "not a multiple of 16")

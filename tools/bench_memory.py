@@ -1,11 +1,12 @@
 """Memory of a long mapping run: RSS along the run must not grow with the raw scans kept in memory.
 
-Simulates a long VLP-16 session (default: KITTI 00's trajectory, every 2nd pose, 1500 frames) unless --log
-is given, maps it with the real pipeline (LocNet fingerprints, verification, iSAM2) and prints the resident
-set size at every 10 % of the run, the peak, and what holding every raw scan would cost for comparison.
+Simulates a long session (default: the whole of KITTI 00's trajectory, every 2nd pose, 2271 HDL-64 frames)
+unless --log is given, maps it with the real pipeline (LocNet fingerprints, verification, iSAM2) and prints
+the resident set size at every 10 % of the run, the peak, the growth per frame over the second half (a
+least-squares slope) and what holding every raw scan would cost for comparison.
 
-    .venv/bin/python tools/bench_memory.py                       # ~10 min on 2 cores
-    .venv/bin/python tools/bench_memory.py --frames 0:1000:2     # shorter
+    .venv/bin/python tools/bench_memory.py                                 # ~15-30 min on 2 cores
+    .venv/bin/python tools/bench_memory.py --sensor vlp16 --frames 0:1000  # shorter
     .venv/bin/python tools/bench_memory.py --log logs/k00s0      # an existing drive log
 """
 
@@ -13,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -31,15 +31,17 @@ def rss_mb() -> float:
 
 
 def peak_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3  # kilobytes on Linux
+    # VmHWM is kept exact by the kernel; getrusage's ru_maxrss can lag the RSS just read from statm.
+    with open("/proc/self/status") as handle:
+        return next(int(line.split()[1]) for line in handle if line.startswith("VmHWM:")) / 1e3  # kB
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--log", type=Path, help="an existing drive log (default: simulate one)")
     parser.add_argument("--route", default="kitti00")
-    parser.add_argument("--sensor", default="vlp16")
-    parser.add_argument("--frames", default="0:3000:2")
+    parser.add_argument("--sensor", default="hdl64")
+    parser.add_argument("--frames", default="::2")
     parser.add_argument("--method", default="locnet")
     args = parser.parse_args()
 
@@ -62,7 +64,7 @@ def main() -> None:
     log = open_drive_log(log_path, config.data)
     n = len(log)
     scan_mb = np.mean([len(log[i]) for i in np.linspace(0, n - 1, 10).astype(int)]) * 3 * 8 / 1e6  # float64 xyz
-    marks = {int(round(n * p / 10)) - 1: 10 * p for p in range(1, 11)}
+    marks = {int(round(n * p / 50)) - 1: 2 * p for p in range(1, 51)}  # RSS every 2 %, printed every 10 %
     samples: list[tuple[float, int, float, float]] = []
     baseline = rss_mb()
     started = time.perf_counter()
@@ -70,27 +72,33 @@ def main() -> None:
     def on_frame(index: int) -> None:
         if index in marks:
             samples.append((marks[index], index + 1, rss_mb(), time.perf_counter() - started))
-            print(f"  {marks[index]:5.0f} %  frame {index + 1:5d}  RSS {samples[-1][2]:7.0f} MB  {samples[-1][3]:6.0f} s", flush=True)
+            if marks[index] % 10 == 0:
+                print(f"  {marks[index]:5.0f} %  frame {index + 1:5d}  RSS {samples[-1][2]:7.0f} MB  {samples[-1][3]:6.0f} s  "
+                      f"load {os.getloadavg()[0]:.1f}", flush=True)  # fmt: skip
 
     print(f"mapping {n} frames of {log_path} ({args.method}); RSS before: {baseline:.0f} MB", flush=True)
     result = MappingPipeline(log, config, load_fingerprinter(args.method), out=workdir / "map", on_frame=on_frame).run()
     after = rss_mb()
 
-    rss = np.array([s[2] for s in samples])
-    half = len(rss) // 2
-    growth_per_frame = (rss[-1] - rss[half - 1]) / max(samples[-1][1] - samples[half - 1][1], 1) if half else float("nan")
+    second_half = [s for s in samples if s[0] > 50]
+    # A least-squares slope, so that one allocator step at a sample does not decide the figure.
+    growth_per_frame = float(np.polyfit([s[1] for s in second_half], [s[2] for s in second_half], 1)[0])
     print()
     print(f"frames {n}, keyframes {len(result.keyframes)}, loops accepted {result.loops_accepted}, {result.hz:.1f} Hz")
     for percent in (25, 50, 75, 100):
         nearest = min(samples, key=lambda s: abs(s[0] - percent))
         print(f"RSS at {percent:3d} % (frame {nearest[1]:5d}): {nearest[2]:7.0f} MB")
     print(f"RSS after saving the map: {after:.0f} MB; peak RSS of the process: {peak_mb():.0f} MB")
-    print(f"growth over the second half: {1e3 * growth_per_frame:.1f} kB/frame; "
+    print(f"growth over the second half (least squares): {1e3 * growth_per_frame:.1f} kB/frame; "
           f"one raw scan is {1e3 * scan_mb:.0f} kB, so keeping every scan would add {scan_mb * n:.0f} MB")  # fmt: skip
     print(f"ratio growth / raw scan: {growth_per_frame / scan_mb:.3f} (1.0 = every raw scan kept)")
+    # What a map must keep: one voxelized submap per keyframe (verification and the map cloud need them).
+    submaps_mb = sum(keyframe.submap.nbytes for keyframe in result.keyframes) / 1e6
+    print(f"keyframe submaps held: {submaps_mb:.0f} MB, {1e3 * submaps_mb / len(result.keyframes):.0f} kB per keyframe "
+          f"= {1e3 * submaps_mb / n:.1f} kB per frame")  # fmt: skip
     if result.warnings:
         print(f"{len(result.warnings)} odometry warnings, e.g. {result.warnings[0]}")
-    print(f"(work folder {workdir})")
+    print(f"load average at the end: {os.getloadavg()[0]:.1f}; (work folder {workdir})")
 
 
 if __name__ == "__main__":

@@ -54,12 +54,14 @@ def command(
         fail(str(exc))
     logs = [run_guarded(open_drive_log, path, config.data) for path in data]
     caches = []
+    skipped: list[str] = []  # with data.on_bad_frame=skip: reported once training is done
     with _bar() as bar:
         for path, log in zip(data, logs):
             indices = selection.indices(len(log))
             task = bar.add_task(f"representations {path.name}", total=len(indices))
             caches.append(run_guarded(cache_representations, log, config.representation, cache or DEFAULT_CACHE,
-                                      indices, lambda: bar.advance(task)))  # fmt: skip
+                                      indices, lambda: bar.advance(task), config.data.on_bad_frame,
+                                      lambda index, error: skipped.append(f"frame {index} skipped: {error}")))  # fmt: skip
             bar.update(task, completed=len(indices))
     prepared = time.perf_counter()
     try:
@@ -85,3 +87,7 @@ def command(
     console.print(table)
     console.print(f"representations {prepared - started:.0f} s, training {time.perf_counter() - prepared:.0f} s; "
                   f"weights {out} ({out.stat().st_size / 1e6:.1f} MB), config {out.with_suffix('.yaml')}")  # fmt: skip
+    if skipped:
+        console.print(f"left out of training (data.on_bad_frame=skip): {len(skipped)} bad frames")
+    for line in skipped:
+        console.print(f"[yellow]warning:[/] {line}")

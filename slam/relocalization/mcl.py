@@ -62,6 +62,7 @@ class ParticleFilter:
         self.particles = np.zeros((config.particles, 3))
         self.weights = np.full(config.particles, 1.0 / config.particles)
         self.frames_below_spread = 0
+        self.frames_position_tight = 0
         self.inconsistent_frames = 0
         self.spread_globally()
 
@@ -75,6 +76,7 @@ class ParticleFilter:
         self.particles[:, 2] = self.rng.uniform(-np.pi, np.pi, n)
         self.weights.fill(1.0 / n)
         self.frames_below_spread = 0
+        self.frames_position_tight = 0
         self.inconsistent_frames = 0
 
     # --- motion ---------------------------------------------------------------------------------
@@ -158,6 +160,8 @@ class ParticleFilter:
                 self.spread_globally()
         estimate = self.estimate()
         self.frames_below_spread = self.frames_below_spread + 1 if self._tight(estimate) else 0
+        position_tight = estimate.spread < self.config.heading_spread
+        self.frames_position_tight = self.frames_position_tight + 1 if position_tight else 0
         return estimate
 
     # --- estimate and convergence ---------------------------------------------------------------
@@ -183,6 +187,12 @@ class ParticleFilter:
         """Spread criterion: weighted position std below ``converged_spread`` and circular yaw std below
         ``converged_yaw_spread_deg``, both for ``min_frames`` consecutive frames."""
         return self.frames_below_spread >= self.config.min_frames
+
+    @property
+    def position_converged(self) -> bool:
+        """The position spread below ``heading_spread`` for ``heading_min_frames`` frames, whatever the yaw:
+        range-only observations pin the place within a few frames, the heading only after enough travel."""
+        return self.frames_position_tight >= self.config.heading_min_frames
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:

@@ -115,14 +115,30 @@ class Relocalizer:
         estimate = self.filter.step(delta, observed)
         seconds = time.perf_counter() - start
         pose = self.pose_from_particles(estimate.x, estimate.y, estimate.yaw)
-        if self.filter.converged:
-            refined = self.registration.refine(points, pose)
-            # The gates guard against a confident wrong pose: a wrong place does not fit the map.
-            shift = np.linalg.norm(refined.pose[:2, 3] - pose[:2, 3])
-            if self.registration.accepts(refined) and shift <= 2.0 * self.config.converged_spread:
-                self.tracker = PoseTracker(self.registration, self.config, refined.pose)
-                return FrameState(CONVERGED, refined.pose, estimate.spread, distance, seconds)
+        refined = self._converge(points, estimate, pose)
+        if refined is not None:
+            self.tracker = PoseTracker(self.registration, self.config, refined)
+            return FrameState(CONVERGED, refined, estimate.spread, distance, seconds)
         return FrameState(SEARCHING, pose, estimate.spread, distance, seconds)
+
+    def _converge(self, points: np.ndarray, estimate, pose: np.ndarray) -> np.ndarray | None:
+        """The 6-DoF pose once MCL has converged and ICP against the map confirms it (None: not yet).
+
+        Full convergence (position and heading) seeds ICP with the particles' heading; a converged position
+        alone seeds the heading search. Either way the gates guard against a confident wrong pose: a wrong
+        place does not fit the map, and ICP may not move the pose far from the particles.
+        """
+        if self.filter.converged:
+            refined, reach = self.registration.refine(points, pose), 2.0 * self.config.converged_spread
+            refined = refined if self.registration.accepts(refined) else None
+        elif self.config.heading_search and self.filter.position_converged:
+            at_yaw = lambda yaw: self.pose_from_particles(estimate.x, estimate.y, yaw)  # noqa: E731
+            refined, reach = self.registration.find_heading(points, at_yaw), self.config.heading_spread
+        else:
+            return None
+        if refined is None or np.linalg.norm(refined.pose[:2, 3] - pose[:2, 3]) > reach:
+            return None
+        return refined.pose
 
     def lose(self) -> None:
         """Forget the pose (a jump in the log): the next frames search globally."""

@@ -15,7 +15,13 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from slam.config import RelocConfig
-from slam.types import inv
+from slam.types import inv, pose_error, transform_points
+
+# Points whose normal is this far from vertical are structure (walls, poles, trunks): the ground matches at
+# any heading, so only structure tells headings apart.
+_STRUCTURE_MAX_NORMAL_Z = 0.7
+# Refinements from different heading peaks that end this close (degrees; metres: track_max_jump) are one answer.
+_AGREEMENT_DEG = 3.0
 
 
 @dataclass(frozen=True)
@@ -52,6 +58,7 @@ class MapRegistration:
         self._keyframe_xy = cKDTree(keyframe_poses[:, :2, 3]) if use_submaps else None
         self._submaps: dict[int, o3d.geometry.PointCloud] = {}
         self._target: tuple[tuple[int, ...], o3d.geometry.PointCloud] | None = None
+        self._structure_tree: tuple[tuple[int, ...], cKDTree] | None = None  # (submaps of the target, tree)
 
     def local_map(self, center_xy: np.ndarray) -> o3d.geometry.PointCloud:
         if self._keyframe_xy is None:
@@ -99,6 +106,59 @@ class MapRegistration:
 
     def accepts(self, registration: Registration) -> bool:
         return registration.fitness >= self.config.track_min_fitness and registration.rmse <= self.config.icp_max_rmse
+
+    def find_heading(self, points: np.ndarray, pose_at_yaw: Callable[[float], np.ndarray]) -> Registration | None:
+        """Global heading at a known position: score ``heading_steps`` yaws by the share of the scan's
+        structure points near map structure, refine the best separate peaks by ICP, and accept only when
+        the passing refinements agree (a symmetric street gives two passing peaks: wait for more travel).
+
+        ``pose_at_yaw(yaw)``: the 6-DoF start pose at the converged position with that heading.
+        Returns the refined registration, or None when no heading is certain.
+        """
+        c = self.config
+        scan = self.prepare_scan(points)
+        scan.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * c.icp_voxel, max_nn=20))
+        structure = scan.select_by_index(np.flatnonzero(np.abs(np.asarray(scan.normals)[:, 2]) < _STRUCTURE_MAX_NORMAL_Z))
+        if len(structure.points) < 10:
+            return None
+        target = self.local_map(pose_at_yaw(0.0)[:2, 3])
+        tree = self._structure_of(target)
+        rng = np.random.default_rng(0)  # a fixed subsample: the same scan gives the same verdict
+        sample = np.asarray(structure.points)
+        sample = sample[rng.choice(len(sample), min(len(sample), c.heading_samples), replace=False)]
+        yaws = np.arange(c.heading_steps) * (2.0 * np.pi / c.heading_steps)
+        scores = np.array([
+            np.mean(np.isfinite(tree.query(transform_points(pose_at_yaw(yaw), sample), distance_upper_bound=c.heading_radius)[0]))
+            for yaw in yaws
+        ])  # fmt: skip
+        peaks = np.flatnonzero((scores >= np.roll(scores, 1)) & (scores >= np.roll(scores, -1)))
+        peaks = peaks[np.argsort(-scores[peaks])][: c.heading_hypotheses]
+        distances = (4.0 * c.icp_max_correspondence, 2.0 * c.icp_max_correspondence, c.icp_max_correspondence)
+        passing = []
+        for peak in peaks:
+            refined = self.register(scan, pose_at_yaw(yaws[peak]), distances)
+            score = o3d.pipelines.registration.evaluate_registration(structure, target, c.icp_max_correspondence, refined.pose)
+            if self.accepts(refined) and score.fitness >= c.heading_min_fitness:
+                passing.append((score.fitness, refined))
+        if not passing:
+            return None
+        best = max(passing, key=lambda item: item[0])[1]
+        for _, other in passing:
+            t, r = pose_error(best.pose, other.pose)
+            if t > c.track_max_jump or np.degrees(r) > _AGREEMENT_DEG:
+                return None
+        return best
+
+    def _structure_of(self, target: o3d.geometry.PointCloud) -> cKDTree:
+        """kd-tree of the target's structure points, cached while the submaps making the target stay the same."""
+        key = self._target[0] if self._keyframe_xy is not None else None
+        if key is not None and self._structure_tree is not None and self._structure_tree[0] == key:
+            return self._structure_tree[1]
+        normals_z = np.abs(np.asarray(target.normals)[:, 2])
+        tree = cKDTree(np.asarray(target.points)[normals_z < _STRUCTURE_MAX_NORMAL_Z])
+        if key is not None:
+            self._structure_tree = (key, tree)
+        return tree
 
 
 @dataclass(frozen=True)
