@@ -6,9 +6,14 @@ the per-point times to [0, 1] over the sweep, spreads the whole motion since the
 them and expresses the scan (and so the pose) at the sweep's *last* point. With a 10 Hz sensor that
 puts poses ~0.1 s of motion (1 m at 10 m/s) after their stamp, and on a thinned log (``--frames ::2``)
 it also over-deskews by the thinning factor. Both made loop closures between submaps disagree with
-ground truth by 0.4-3 m / 2-17 deg on revisits in the other direction. So the scan is deskewed here
-to its stamp with KISS-ICP's constant-velocity model, scaled by the real time between frames, and
-KISS-ICP registers the already deskewed scan.
+ground truth by 0.4-3 m / 2-17 deg on revisits in the other direction.
+
+So the scan is deskewed here with KISS-ICP's constant-velocity model, scaled by the real time between
+frames, to the *middle* of its sweep; KISS-ICP registers that scan, and its pose (and the scan) are then
+moved back to the stamp. Mid-sweep, because the velocity used to deskew comes from the previous poses:
+a velocity error then only bends the scan, whereas deskewing to the sweep start also shifts the whole
+scan by half the error, which shifts the next pose, the next velocity, and so on. At 10 Hz that loop
+oscillated with growing amplitude (0.5 m / 1.5 m steps for 1 m, diverging within 40 frames).
 """
 
 from __future__ import annotations
@@ -19,14 +24,14 @@ from kiss_icp.kiss_icp import KissICP
 from scipy.spatial.transform import Rotation
 
 from slam.config import DataConfig, OdometryConfig
-from slam.types import Frame
+from slam.types import Frame, inv, transform_points
 
 
 def kiss_config(odometry: OdometryConfig, data: DataConfig) -> KISSConfig:
     config = KISSConfig()
     config.data.max_range = data.max_range
     config.data.min_range = data.min_range
-    config.data.deskew = False  # done by deskew_to_stamp (see the module docstring)
+    config.data.deskew = False  # done by deskew_scan (see the module docstring)
     config.mapping.voxel_size = odometry.voxel_size if odometry.voxel_size is not None else data.max_range / 100.0
     config.mapping.max_points_per_voxel = odometry.max_points_per_voxel
     config.adaptive_threshold.initial_threshold = odometry.initial_threshold
@@ -34,17 +39,25 @@ def kiss_config(odometry: OdometryConfig, data: DataConfig) -> KISSConfig:
     return config
 
 
-def deskew_to_stamp(points: np.ndarray, times: np.ndarray, velocity_delta: np.ndarray, delta_seconds: float) -> np.ndarray:
-    """Points fired ``times`` seconds after the stamp, moved into the sensor frame at the stamp.
+def scaled_motion(motion: np.ndarray, fraction: float | np.ndarray) -> np.ndarray:
+    """The constant-velocity share ``fraction`` of ``motion`` (4x4): rotation vector and translation scaled.
+    An array of fractions gives (n, 4, 4)."""
+    fraction = np.asarray(fraction, dtype=float)
+    out = np.broadcast_to(np.eye(4), (*fraction.shape, 4, 4)).copy()
+    out[..., :3, :3] = Rotation.from_rotvec(fraction.reshape(-1, 1) * Rotation.from_matrix(motion[:3, :3]).as_rotvec()).as_matrix().reshape(*fraction.shape, 3, 3)
+    out[..., :3, 3] = fraction[..., None] * motion[:3, 3]
+    return out
 
-    ``velocity_delta``: the sensor's motion (4x4, previous frame -> its successor) over ``delta_seconds``;
-    a point at time t sees the fraction t / delta_seconds of it (rotation by scaled rotation vector,
-    translation scaled linearly: the constant-velocity model)."""
+
+def deskew_scan(points: np.ndarray, times: np.ndarray, motion: np.ndarray, seconds: float, reference: float = 0.0) -> np.ndarray:
+    """Points fired ``times`` seconds after the stamp, moved into the sensor frame at ``reference`` seconds
+    after the stamp (0: the stamp itself).
+
+    ``motion``: the sensor's motion (4x4, previous frame -> its successor) over ``seconds``; a point at time
+    t sees the fraction (t - reference) / seconds of it (the constant-velocity model)."""
     unique, inverse = np.unique(times, return_inverse=True)  # a spinning LiDAR fires column by column
-    fraction = unique / delta_seconds
-    rotations = Rotation.from_rotvec(fraction[:, None] * Rotation.from_matrix(velocity_delta[:3, :3]).as_rotvec())
-    matrices = rotations.as_matrix()[inverse]
-    return np.einsum("nij,nj->ni", matrices, points) + fraction[inverse, None] * velocity_delta[:3, 3]
+    transforms = scaled_motion(motion, (unique - reference) / seconds)[inverse]
+    return np.einsum("nij,nj->ni", transforms[:, :3, :3], points) + transforms[:, :3, 3]
 
 
 class Odometry:
@@ -65,15 +78,20 @@ class Odometry:
         return self.data_config.frame_period
 
     def register_frame(self, frame: Frame) -> np.ndarray:
-        points = frame.points
-        if self.odometry_config.deskew and frame.times is not None and len(self.poses) >= 2:
-            points = deskew_to_stamp(points, frame.times, self._icp.last_delta, self._frame_interval())
-        self.last_scan, _ = self._icp.register_frame(points, np.array([]))
-        pose = self._icp.last_pose.copy()
+        points, stamp_T_reference = frame.points, np.eye(4)
+        if self.odometry_config.deskew and frame.times is not None and len(frame.times):
+            velocity, seconds = self._icp.last_delta, self._frame_interval()  # identity for the first two frames
+            reference = 0.5 * float(frame.times.min() + frame.times.max())  # mid-sweep (see the module docstring)
+            points = deskew_scan(points, frame.times, velocity, seconds, reference)
+            stamp_T_reference = scaled_motion(velocity, reference / seconds)
+        scan, _ = self._icp.register_frame(points, np.array([]))
+        self.last_scan = transform_points(stamp_T_reference, scan)
+        pose = self._icp.last_pose @ inv(stamp_T_reference)
         self.poses.append(pose)
         self._stamps.append(float(frame.stamp))
         return pose
 
     @property
     def last_delta(self) -> np.ndarray:
-        return self._icp.last_delta.copy()
+        """Motion between the last two frames' stamps (previous -> last; identity before two frames)."""
+        return inv(self.poses[-2]) @ self.poses[-1] if len(self.poses) >= 2 else np.eye(4)

@@ -130,7 +130,7 @@ def town_map(tmp_path_factory):
 
     from locnet.inference import load_fingerprinter
     from slam.map_io import PriorMap
-    from slam.odometry import deskew_to_stamp
+    from slam.odometry import deskew_scan
     from slam.sim.routes import load_route
     from slam.sim.simulate import DriveSimulator
 
@@ -145,7 +145,7 @@ def town_map(tmp_path_factory):
         fingerprints.append(fingerprinter(frame))
         # The map holds deskewed scans, as the mapping pipeline's do: undo the sweep's motion with the true one.
         motion = inv(session0.poses[i]) @ session0.poses[i + 1]
-        points = deskew_to_stamp(frame.points, frame.times, motion, 0.1)
+        points = deskew_scan(frame.points, frame.times, motion, 0.1)
         world = transform_points(inv(origin) @ session0.poses[i], points)
         cloud += o3d.geometry.PointCloud(o3d.utility.Vector3dVector(world))
     prior = PriorMap(

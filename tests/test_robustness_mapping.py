@@ -33,7 +33,8 @@ def straight_route(path: Path, length: float, spacing: float) -> Path:
 def test_identical_blocks_get_no_false_loop(tmp_path):
     route = straight_route(tmp_path / "straight.tum", 75.0, 1.5)
     log_path = simulate_drive(str(route), "vlp16", 0, tmp_path / "log", seed=1, progress=False, repeat=PERIOD)
-    config = load_config(overrides={"loops.exclude_recent_distance": 20.0})  # one period back is a candidate
+    # One period back is a candidate, whatever the fingerprint distance: verification alone must refuse it.
+    config = load_config(overrides={"loops.exclude_recent_distance": 20.0, "loops.max_fingerprint_distance": 1e6})
     log = open_drive_log(log_path, config.data)
     result = MappingPipeline(log, config, load_fingerprinter("locnet")).run()
 
@@ -67,9 +68,7 @@ def test_featureless_stretch_and_dropped_frames_are_reported(town_log, tmp_path)
         raw.tofile(scan)
     for index in range(22, 27):  # dropped frames: a 0.6 s, ~6 m gap
         (velodyne / f"{index:06d}.bin").unlink()
-    # Deskewing to the sweep start makes full-rate (10 Hz) odometry oscillate (0.5 / 1.5 m steps for 1 m) and
-    # the jump checks rightly flag every frame; off here until slam/odometry.py deskews to mid-sweep.
-    config = load_config(overrides={"odometry.deskew": False})
+    config = load_config()
     log = open_drive_log(log_path, config.data)
     result = MappingPipeline(log, config, load_fingerprinter("fast-histogram")).run()
 
@@ -109,8 +108,10 @@ def test_odometry_jumps_are_reported_with_their_frames(tmp_path):
     assert result.frames == 37 and len(result.poses) == 37  # the run went on to the end
     jumps = [w for w in result.warnings if "odometry jumped" in w or "registration failed" in w]
     assert jumps == result.warnings, result.warnings  # nothing else, and nothing about the healthy frames
-    assert any(w.startswith(("frame 10", "frames 10-11")) for w in jumps), jumps
+    # The foreign scan at frame 10, and the frames after it whose deskew used the jump's velocity.
+    first_frames = [tuple(map(int, re.match(r"frames? (\d+)(?:-(\d+))?:", w).groups(default="-1"))) for w in jumps]
+    assert any(first == 10 for first, _ in first_frames), jumps
     assert any(w.startswith("frame 25:") and "registration failed" in w for w in jumps), jumps
-    assert all(w.startswith(("frame 10", "frame 11", "frames 10-11", "frame 25:")) for w in jumps), jumps
+    assert all(first == 25 or 10 <= first and last <= 14 for first, last in first_frames), jumps
     report = write_mapping_report(tmp_path / "report", result, None).read_text()
     assert "## Warnings" in report and all(f"- {w}" in report for w in jumps), report

@@ -8,6 +8,8 @@ least-squares slope) and what holding every raw scan would cost for comparison.
     .venv/bin/python tools/bench_memory.py                                 # ~15-30 min on 2 cores
     .venv/bin/python tools/bench_memory.py --sensor vlp16 --frames 0:1000  # shorter
     .venv/bin/python tools/bench_memory.py --log logs/k00s0      # an existing drive log
+    .venv/bin/python tools/bench_memory.py --log tools/output/bench_logs/reloc/kitti00s0_hdl64_--2 \
+        --map-out tools/output/bench_logs/reloc/map_kitti00s0_hdl64_--2  # the map bench_reloc.py reuses
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ def main() -> None:
     parser.add_argument("--sensor", default="hdl64")
     parser.add_argument("--frames", default="::2")
     parser.add_argument("--method", default="locnet")
+    parser.add_argument("--map-out", type=Path, help="keep the prior map here (e.g. for tools/bench_reloc.py)")
     args = parser.parse_args()
 
     from locnet.inference import load_fingerprinter
@@ -77,7 +80,7 @@ def main() -> None:
                       f"load {os.getloadavg()[0]:.1f}", flush=True)  # fmt: skip
 
     print(f"mapping {n} frames of {log_path} ({args.method}); RSS before: {baseline:.0f} MB", flush=True)
-    result = MappingPipeline(log, config, load_fingerprinter(args.method), out=workdir / "map", on_frame=on_frame).run()
+    result = MappingPipeline(log, config, load_fingerprinter(args.method), out=args.map_out or workdir / "map", on_frame=on_frame).run()
     after = rss_mb()
 
     second_half = [s for s in samples if s[0] > 50]

@@ -8,7 +8,7 @@ top-1 / top-k variants. Prints per sequence and variant: success rate (converged
 of the truth to the end), distance and time to convergence (median, p95), tracking share (< 0.1 m and
 < 0.2 deg), MCL ms per frame; writes the localization probability vs distance travelled curve (PNG).
 
-  .venv/bin/python tools/bench_reloc.py --routes kitti06 town --starts 50 --frames 60 --cache bench_cache
+  .venv/bin/python tools/bench_reloc.py --routes kitti06 town --starts 50 --frames 40
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from slam.config import PipelineConfig
 from slam.datasets import open_drive_log
 from slam.datasets.base import FrameRange
 from slam.map_io import PriorMap, load_prior_map
+from slam.keyframes import voxelize
 from slam.odometry import Odometry
 from slam.relocalization.pipeline import (
     CONVERGED,
@@ -75,21 +76,29 @@ def _every(poses: np.ndarray, distance: float) -> np.ndarray:
     return keep
 
 
-def session_inputs(log, config: PipelineConfig, fingerprinter):
-    """Per frame of the whole session: points (deskewed), fingerprint, odometry delta to the previous frame."""
+def session_inputs(log, config: PipelineConfig, fingerprinter, needed: set[int]) -> tuple[dict, np.ndarray]:
+    """Per needed frame: its deskewed scan, fingerprint, and the odometry delta from the previous frame; and
+    every frame's stamp.
+
+    Odometry runs over the whole session (KISS-ICP is sequential); only the needed frames are kept, their
+    scans voxelized at ``reloc.icp_voxel`` as float32 (the relocalizer voxelizes at that size first anyway),
+    so that a full KITTI session fits in memory (~0.2 MB per frame instead of ~3 MB)."""
     odometry = Odometry(config.odometry, config.data)
-    frames = []
+    frames, stamps = {}, np.empty(len(log))
     for i in range(len(log)):
         frame = log[i]
         odometry.register_frame(frame)
-        frames.append((odometry.last_scan, fingerprinter(frame), odometry.last_delta if i else np.eye(4)))
-    return frames
+        stamps[i] = frame.stamp
+        if i in needed:
+            scan = voxelize(odometry.last_scan, config.reloc.icp_voxel).astype(np.float32)
+            frames[i] = (scan, fingerprinter(frame), odometry.last_delta if i else np.eye(4))
+    return frames, stamps
 
 
-def run_start(prior, inputs, gt, start, count, config, travelled):
+def run_start(prior, inputs, gt, start, count, config, travelled, stamps):
     relocalizer = Relocalizer(prior.keyframe_poses, prior.fingerprints, prior.map_cloud, config.reloc, submap_source(prior))
     statuses, errors, mcl = [], [], []
-    for i in range(start, min(start + count, len(inputs))):
+    for i in range(start, start + count):
         points, fingerprint, delta = inputs[i]
         state = relocalizer.step(points, fingerprint, None if i == start else delta)
         statuses.append(state.status)
@@ -106,6 +115,7 @@ def run_start(prior, inputs, gt, start, count, config, travelled):
         result["success"] = bool(np.all((after[:, 0] < 1.0) & (np.degrees(after[:, 1]) < 2.0)))
         result["distance"] = float(travelled[start + c] - travelled[start])
         result["frames"] = c
+        result["seconds"] = float(stamps[start + c] - stamps[start])
         result["fine"] = float(np.mean((errors[tracked, 0] < 0.1) & (np.degrees(errors[tracked, 1]) < 0.2)))
     return result
 
@@ -120,7 +130,7 @@ def main() -> None:
     parser.add_argument("--session", type=int, default=1)
     parser.add_argument("--top-k", nargs="+", type=int, default=[1, 3])
     parser.add_argument("--mapping", choices=["pipeline", "ground-truth"], default="pipeline")
-    parser.add_argument("--cache", type=Path, default=Path("bench_cache"))
+    parser.add_argument("--cache", type=Path, default=Path("tools/output/bench_logs/reloc"))
     parser.add_argument("--plot", type=Path, default=Path("tools/output/bench_reloc.png"))
     parser.add_argument("--markdown", type=Path, default=Path("tools/output/bench_reloc.md"))
     parser.add_argument("--seed", type=int, default=0)
@@ -147,15 +157,17 @@ def main() -> None:
         keyframe_gt = keyframe_ground_truth(prior) if args.mapping == "pipeline" else prior.keyframe_poses
         reference = map_consistent_ground_truth(gt, prior.keyframe_poses, keyframe_gt) if keyframe_gt is not None else gt
         started = time.perf_counter()
-        inputs = session_inputs(log, config, fingerprinter)
-        travelled = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1))]
-        print(f"{route}: {len(log)} frames, {len(prior)} keyframes, inputs {time.perf_counter() - started:.0f} s")
         starts = np.random.default_rng(args.seed).integers(0, max(len(log) - args.frames, 1), args.starts)
+        count = min(args.frames, len(log))
+        inputs, stamps = session_inputs(log, config, fingerprinter, {int(s) + k for s in starts for k in range(count)})
+        travelled = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1))]
+        print(f"{route}: {len(log)} frames, {len(prior)} keyframes, inputs {time.perf_counter() - started:.0f} s", flush=True)
         for k in args.top_k:
             config.reloc.top_k = k
-            runs = [run_start(prior, inputs, reference, int(s), args.frames, config, travelled) for s in starts]
+            runs = [run_start(prior, inputs, reference, int(s), count, config, travelled, stamps) for s in starts]
             done = [r for r in runs if r["converged"]]
             distances = np.array([r["distance"] for r in done]) if done else np.array([np.nan])
+            seconds = np.array([r["seconds"] for r in done]) if done else np.array([np.nan])
             success20 = np.mean([r["converged"] and r["success"] and r["distance"] <= 20.0 for r in runs])
             fine = np.mean([r["fine"] for r in done]) if done else float("nan")
             mcl_ms = 1000 * np.mean(np.concatenate([r["mcl"] for r in runs]))
@@ -163,19 +175,22 @@ def main() -> None:
                 "route": route, "frames": f"{len(log)} ({args.sim_frames}, {args.sensor})", "starts": len(runs),
                 "top-k": k, "converged": f"{len(done)}/{len(runs)}", "success within 20 m": f"{100 * success20:.0f} %",
                 "convergence median / p95 (m)": f"{np.median(distances):.1f} / {np.percentile(distances, 95):.1f}",
+                "median / p95 (s)": f"{np.median(seconds):.1f} / {np.percentile(seconds, 95):.1f}",
                 "tracking < 0.1 m & 0.2 deg": f"{100 * fine:.1f} %",
                 "MCL ms/frame": f"{mcl_ms:.2f} ({config.reloc.particles} particles)",
             }  # fmt: skip
             rows.append(row)
             print("  " + ", ".join(f"{key}: {value}" for key, value in row.items()))
             curves[f"{route} top-{k}"] = [r["distance"] if r["converged"] and r["success"] else np.inf for r in runs]
-    write_markdown(args, rows)
-    plot_curves(curves, args.plot)
+        write_markdown(args, rows)  # after every route: an interrupted run keeps what it measured
+        plot_curves(curves, args.plot)
 
 
 def write_markdown(args, rows: list[dict]) -> None:
     command = "tools/bench_reloc.py " + " ".join(sys.argv[1:])
-    lines = [f"Command: `{command}` (map: {args.mapping}; errors against the truth expressed through the nearest "
+    lines = ["Simulated scans on real trajectories (KITTI poses, the project's simulator); session "
+             f"{args.session} relocalized in the map of session 0.", "",
+             f"Command: `{command}` (map: {args.mapping}; errors against the truth expressed through the nearest "
              "map keyframe, i.e. relative to the map's own drift)", "",
              "| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(rows[0])]  # fmt: skip
     lines += ["| " + " | ".join(str(v) for v in row.values()) + " |" for row in rows]
@@ -190,6 +205,7 @@ def plot_curves(curves: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    plt.figure()  # redrawn after every route
     grid = np.linspace(0, 50, 101)
     for name, distances in curves.items():
         plt.plot(grid, [np.mean(np.array(distances) <= g) for g in grid], label=name)
@@ -198,7 +214,9 @@ def plot_curves(curves: dict, path: Path) -> None:
     plt.legend()
     plt.grid(True)
     path.parent.mkdir(parents=True, exist_ok=True)
+    plt.title("relocalization: simulated scans on real trajectories")
     plt.savefig(path, dpi=120)
+    plt.close()
     print(f"wrote {path}")
 
 
