@@ -94,12 +94,26 @@ class PriorMap:
 
 def build_map_cloud(poses: np.ndarray, submaps: Sequence[np.ndarray], voxel: float) -> np.ndarray:
     """Submaps placed at their (optimized) poses, merged and voxelized with open3d."""
-    cloud = o3d.geometry.PointCloud()
+    cloud, pending, pending_points = o3d.geometry.PointCloud(), [], 0
     for pose, submap in zip(poses, submaps):
-        part = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(transform_points(pose, np.asarray(submap, float))))
-        # Voxelize as we go so that memory stays bounded by the map's extent, not the number of keyframes.
-        cloud = (cloud + part).voxel_down_sample(voxel)
-    return np.asarray(cloud.points)
+        pending.append(transform_points(pose, np.asarray(submap, float)))
+        pending_points += len(pending[-1])
+        # Voxelized whenever the pending points outnumber the map so far: memory stays bounded by the map's
+        # extent, and the work stays linear in the keyframes (voxelizing after every submap was quadratic:
+        # 28 s of a 157 s run for 407 keyframes).
+        if pending_points > max(len(cloud.points), _MIN_MERGE_POINTS):
+            cloud = _merge(cloud, pending, voxel)
+            pending, pending_points = [], 0
+    return np.asarray(_merge(cloud, pending, voxel).points)
+
+
+_MIN_MERGE_POINTS = 1_000_000
+
+
+def _merge(cloud: o3d.geometry.PointCloud, parts: list[np.ndarray], voxel: float) -> o3d.geometry.PointCloud:
+    if not parts:
+        return cloud
+    return (cloud + o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.vstack(parts)))).voxel_down_sample(voxel)
 
 
 def frame_poses_from_keyframes(

@@ -9,7 +9,7 @@ import slam.map_io as map_io
 from slam.config import PipelineConfig
 from slam.map_io import MAP_FORMAT_VERSION, MapError, load_prior_map, save_prior_map
 from slam.pose_graph import PoseGraph, load_g2o
-from slam.types import Keyframe, LoopClosure, se2_to_se3
+from slam.types import Keyframe, LoopClosure, se2_to_se3, transform_points
 
 EXPECTED_FILES = {
     "manifest.json", "graph.g2o", "keyframes.npz", "fingerprints.npy", "submaps/points.npy", "submaps/offsets.npy",
@@ -137,3 +137,21 @@ def test_load_refusals(tmp_path):
     manifest_path.write_text("{ not json")
     with pytest.raises(MapError, match="corrupt manifest"):
         load_prior_map(path)
+
+
+def test_map_cloud_is_voxelized_and_covers_every_submap():
+    """Many overlapping submaps merge into one voxel grid: the cloud grows with the mapped extent, not with the
+    number of submaps, and every submap's region is in it."""
+    from scipy.spatial import cKDTree
+
+    from slam.map_io import build_map_cloud
+
+    rng = np.random.default_rng(0)
+    wall = np.column_stack([rng.uniform(0, 10, 20000), np.zeros(20000), rng.uniform(0, 3, 20000)])  # a 10 m x 3 m wall
+    poses = np.repeat(np.eye(4)[None], 60, axis=0)
+    poses[:, 0, 3] = np.repeat([0.0, 100.0], 30)  # 30 submaps at each of two places
+    cloud = build_map_cloud(poses, [wall] * 60, voxel=0.5)
+    one_wall = 20 * 6  # 0.5 m voxels over 10 m x 3 m
+    assert one_wall <= len(cloud) <= 2 * 2 * one_wall
+    assert np.all(cKDTree(cloud).query(transform_points(poses[-1], wall))[0] < 0.5)
+    assert np.all(cKDTree(cloud).query(wall)[0] < 0.5)
