@@ -174,10 +174,10 @@ def criteria(rows: dict, routes: list[str]) -> list[str]:
             continue
         checks = []
         if kiss and "error" not in kiss:
-            better = ours["ate_m"] < kiss["ate_m"]
+            better = round(ours["ate_m"], 2) < round(kiss["ate_m"], 2)  # as printed: equal odometry is not "below"
             checks.append(f"ATE {ours['ate_m']:.2f} m {'<' if better else '>='} KISS-ICP's {kiss['ate_m']:.2f} m ({'met' if better else 'NOT met'})")
         if peer and "error" not in peer:
-            good = ours["ate_m"] <= peer["ate_m"]
+            good = round(ours["ate_m"], 2) <= round(peer["ate_m"], 2)
             checks.append(f"{'<=' if good else '>'} KISS-SLAM's {peer['ate_m']:.2f} m ({'met' if good else 'NOT met'})")
         false = ours["loops"] - ours["true"]
         checks.append(f"{false} false loops of {ours['loops']} ({'met' if false == 0 else 'NOT met'})")
