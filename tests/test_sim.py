@@ -7,12 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial import ConvexHull
 
 from slam.config import DataConfig
 from slam.datasets import open_drive_log
 from slam.datasets.base import FrameRange
 from slam.sim import DriveSimulator, World, get_sensor, load_route, simulate_drive
-from slam.sim.world import SESSION_CLASSES, TILE
+from slam.sim.world import SESSION_CLASSES, TILE, rectangle
 from slam.types import DataError
 
 KITTI_POSES = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti" / "poses" / "00.txt"
@@ -157,6 +158,33 @@ def test_kitti_route_is_the_lidar_trajectory():
     assert np.linalg.norm(route.poses[4440, :2, 3] - route.poses[0, :2, 3]) < 15.0
     spaced = load_route("kitti00", frame_spacing=2.0)
     assert abs(len(spaced) - steps.sum() / 2.0) < 2
+
+
+def test_a_building_across_the_street_is_refused_even_when_its_corners_clear_it():
+    straight = np.repeat(np.eye(4)[None], 201, axis=0)
+    straight[:, 0, 3] = np.arange(201) * 0.5
+    world = World(straight)
+    across = rectangle(np.array([50.0, 0.0]), np.pi / 2, 30.0, 10.0)  # corners 15 m off the centreline
+    assert world._clear_of_streets(across, 2.5) and not world._outline_clear_of_streets(across, 2.5)
+    beside = rectangle(np.array([50.0, 20.0]), 0.0, 30.0, 10.0)
+    assert world._outline_clear_of_streets(beside, 2.5)
+
+
+@pytest.mark.skipif(not KITTI_POSES.is_file(), reason="shared KITTI poses not found at ../shared/data/kitti/poses")
+def test_no_building_or_wall_stands_on_the_kitti06_street():
+    # A building straddled the road near pose 616 and boxed the sensor in; the odometry lost track there.
+    route = load_route("kitti06")
+    world = World(route.poses)
+    xy = route.poses[590:640, :2, 3]
+    tiles = {(int(a) + i, int(b) + j) for a, b in np.floor(xy / TILE) for i in (-1, 0, 1) for j in (-1, 0, 1)}
+    solid = [obj for tile in tiles for obj in world.tile_objects(tile) if obj.label in ("building", "wall")]
+    assert len(solid) > 10
+    for obj in solid:
+        corners = obj.vertices[:, :2]
+        hull = corners[ConvexHull(corners).vertices]
+        outline = np.vstack([np.linspace(a, b, 40) for a, b in zip(hull, np.roll(hull, -1, axis=0))])
+        distance, _ = world.street_distance(outline)
+        assert np.all(distance > world.road_half_width(outline)), obj.key
 
 
 def test_procedural_routes_are_deterministic_distinct_and_revisit():

@@ -108,6 +108,13 @@ def rectangle(center: np.ndarray, heading: float, length: float, width: float) -
     return corners @ np.array([[c, s], [-s, c]]) + center
 
 
+def _inside_convex(polygon: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Which ``points`` (n, 2) lie inside the convex ``polygon`` (corners in order, either orientation)."""
+    edges = np.roll(polygon, -1, axis=0) - polygon
+    cross = edges[:, 0] * (points[:, None, 1] - polygon[:, 1]) - edges[:, 1] * (points[:, None, 0] - polygon[:, 0])
+    return np.all(cross > 0, axis=1) | np.all(cross < 0, axis=1)
+
+
 @lru_cache(maxsize=None)
 def _template(kind: str) -> tuple[np.ndarray, np.ndarray]:
     if kind == "sphere":
@@ -229,6 +236,20 @@ class World:
         distance, _ = self.street_distance(footprint)
         return bool(np.all(distance > self.road_half_width(footprint) + margin))
 
+    def _outline_clear_of_streets(self, footprint: np.ndarray, margin: float) -> bool:
+        """``_clear_of_streets`` for a large convex footprint (corners in order): its outline, sampled every
+        0.5 m, keeps ``margin`` beyond the road edge, and no street runs inside it. Corners alone are not
+        enough: a 20 m building whose corners all clear the road can straddle it (it did on KITTI 06, boxing
+        the sensor in for ten frames)."""
+        ends = np.roll(footprint, -1, axis=0)
+        counts = np.maximum(np.ceil(np.linalg.norm(ends - footprint, axis=1) / 0.5).astype(int), 1)
+        outline = np.vstack([np.linspace(a, b, n, endpoint=False) for a, b, n in zip(footprint, ends, counts)])
+        if not self._clear_of_streets(outline, margin):
+            return False
+        centre = footprint.mean(axis=0)
+        nearby = self.tree.query_ball_point(centre, float(np.max(np.linalg.norm(footprint - centre, axis=1))))
+        return not np.any(_inside_convex(footprint, self.centreline[nearby, :2]))
+
     def _block_cell(self, ix: int, iy: int) -> list[Obj]:
         out = []
         rng = self._rng("building", ix, iy, BLOCK_CELL)
@@ -252,7 +273,7 @@ class World:
                     cloud = center + rng.uniform(-0.5, 0.5, (7, 2)) * size
                     footprints = [cloud[ConvexHull(cloud).vertices]]
                 height = float(np.clip(district["height"] * height_factor, 4.0, 30.0))
-                if all(self._clear_of_streets(f, 2.5) for f in footprints):
+                if all(self._outline_clear_of_streets(f, 2.5) for f in footprints):
                     base = float(self.ground_height(center)) - 0.5
                     mesh = merge([prism(f, base, base + height + 0.5) for f in footprints])
                     out.append(Obj("building", ("building", ix, iy), *mesh, reflectance))
@@ -262,7 +283,7 @@ class World:
         if place is not None and u < self.district(place[0])["wall"]:
             center, heading, _ = place
             footprint = rectangle(center, heading, length, 0.25)
-            if self._clear_of_streets(footprint, 1.5):
+            if self._outline_clear_of_streets(footprint, 1.5):
                 base = float(self.ground_height(center))
                 out.append(Obj("wall", ("wall", ix, iy), *prism(footprint, base - 0.2, base + height), reflectance))
         return out
