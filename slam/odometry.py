@@ -39,13 +39,11 @@ def kiss_config(odometry: OdometryConfig, data: DataConfig) -> KISSConfig:
     return config
 
 
-def scaled_motion(motion: np.ndarray, fraction: float | np.ndarray) -> np.ndarray:
-    """The constant-velocity share ``fraction`` of ``motion`` (4x4): rotation vector and translation scaled.
-    An array of fractions gives (n, 4, 4)."""
-    fraction = np.asarray(fraction, dtype=float)
-    out = np.broadcast_to(np.eye(4), (*fraction.shape, 4, 4)).copy()
-    out[..., :3, :3] = Rotation.from_rotvec(fraction.reshape(-1, 1) * Rotation.from_matrix(motion[:3, :3]).as_rotvec()).as_matrix().reshape(*fraction.shape, 3, 3)
-    out[..., :3, 3] = fraction[..., None] * motion[:3, 3]
+def scaled_motion(motion: np.ndarray, fraction: float) -> np.ndarray:
+    """The constant-velocity share ``fraction`` of ``motion`` (4x4): rotation vector and translation scaled."""
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_rotvec(fraction * Rotation.from_matrix(motion[:3, :3]).as_rotvec()).as_matrix()
+    out[:3, 3] = fraction * motion[:3, 3]
     return out
 
 
@@ -54,10 +52,16 @@ def deskew_scan(points: np.ndarray, times: np.ndarray, motion: np.ndarray, secon
     after the stamp (0: the stamp itself).
 
     ``motion``: the sensor's motion (4x4, previous frame -> its successor) over ``seconds``; a point at time
-    t sees the fraction (t - reference) / seconds of it (the constant-velocity model)."""
-    unique, inverse = np.unique(times, return_inverse=True)  # a spinning LiDAR fires column by column
-    transforms = scaled_motion(motion, (unique - reference) / seconds)[inverse]
-    return np.einsum("nij,nj->ni", transforms[:, :3, :3], points) + transforms[:, :3, 3]
+    t sees the fraction (t - reference) / seconds of it (the constant-velocity model, ``scaled_motion``)."""
+    fraction = ((np.asarray(times, dtype=float) - reference) / seconds)[:, None]
+    rotvec = Rotation.from_matrix(motion[:3, :3]).as_rotvec()
+    angle = float(np.linalg.norm(rotvec))
+    rotated = points
+    if angle > 1e-12:  # Rodrigues about the one axis every point shares: ~5x faster than a matrix per point
+        axis = rotvec / angle
+        cos, sin = np.cos(fraction * angle), np.sin(fraction * angle)
+        rotated = points * cos + np.cross(axis, points) * sin + (points @ axis)[:, None] * axis * (1.0 - cos)
+    return rotated + fraction * motion[:3, 3]
 
 
 class Odometry:

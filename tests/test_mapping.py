@@ -14,9 +14,9 @@ from slam.datasets.base import FrameRange
 from slam.datasets.registry import open_drive_log
 from slam.map_io import load_prior_map
 from slam.mapping import MappingPipeline
-from slam.odometry import Odometry
+from slam.odometry import Odometry, deskew_scan, scaled_motion
 from slam.sim import simulate_drive
-from slam.types import inv, pose_error
+from slam.types import inv, pose_error, transform_points
 
 pytestmark = pytest.mark.slow
 
@@ -108,3 +108,18 @@ def test_odometry_poses_refer_to_the_scan_stamp(tmp_path):
     # up to odometry drift (~1 % here).
     errors = [pose_error(inv(gt[2]) @ gt[i], inv(poses[2]) @ poses[i])[0] for i in range(3, len(log))]
     assert len(log) > 20 and max(errors) < 0.8, np.round(errors, 2)  # KISS-ICP deskew: up to 3.9 m
+
+
+def test_deskew_moves_each_point_by_its_share_of_the_motion():
+    rng = np.random.default_rng(4)
+    points, times = rng.uniform(-30, 30, (500, 3)), rng.uniform(0.0, 0.1, 500)
+    motion = np.eye(4)
+    motion[:3, :3] = Rotation.from_rotvec([0.02, -0.01, 0.3]).as_matrix()
+    motion[:3, 3] = [1.4, 0.1, -0.05]
+    deskewed = deskew_scan(points, times, motion, 0.1, reference=0.05)
+    expected = [transform_points(scaled_motion(motion, (t - 0.05) / 0.1), p[None])[0] for p, t in zip(points, times)]
+    assert np.allclose(deskewed, expected, atol=1e-9)
+    assert np.allclose(deskew_scan(points, times, np.eye(4), 0.1), points)
+    # the point fired at the reference instant stays put; one a full period later moves by the whole motion
+    at = deskew_scan(points[:2], np.array([0.05, 0.15]), motion, 0.1, reference=0.05)
+    assert np.allclose(at[0], points[0]) and np.allclose(at[1], transform_points(motion, points[1:2])[0])
