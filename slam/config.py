@@ -166,6 +166,9 @@ class RelocConfig(_Section):
     )
     track_min_fitness: float = Field(0.5, description="tracking ICP fitness below this counts as a failure")
     track_max_jump: float = Field(1.0, description="ICP correction larger than this against odometry is a failure (m)")
+    track_fine_correspondence: float | None = Field(
+        None, description="a passing tracking ICP is refined once more with this correspondence distance (m; None: no)"
+    )
     failures_to_lost: int = Field(3, description="consecutive failures before falling back to global MCL")
     max_odometry_step: float = Field(
         5.0, description="an odometry step longer than this per frame is a jump in the log: odometry restarts (m)"

@@ -195,6 +195,9 @@ class PoseTracker:
             ok = self.registration.accepts(result) and jump <= self.config.track_max_jump
             if ok:
                 break
+        if ok and self.config.track_fine_correspondence is not None:
+            # The gates judged the wide pass; the narrow one only sharpens the pose.
+            result = self.registration.register(scan, result.pose, (self.config.track_fine_correspondence,))
         previous = self.pose
         self.pose = result.pose if ok else self.pose @ odometry_delta
         self.motion = inv(previous) @ self.pose if ok else self.motion
