@@ -13,8 +13,8 @@ measured in the same run.
 
 The machine may be shared: the load average is printed next to the figures.
 
-    .venv/bin/python tools/bench.py --quick          # < 2 min once the logs are cached
-    .venv/bin/python tools/bench.py                  # full, < 15 min
+    .venv/bin/python tools/bench.py --quick          # ~3 min once the logs are cached
+    .venv/bin/python tools/bench.py                  # full, ~20 min
     locnet-slam bench --quick --out tools/output/bench_quick.md
 """
 
@@ -70,10 +70,10 @@ class Mode:
     tracking_frames: int
 
 
-# The whole town at 2 m per frame (809 frames, 1.6 km): revisits in both directions, as in `locnet-slam demo`.
-# (At 3 m per frame KISS-ICP breaks in the town's corners, so peers could not be compared there.)
-FULL = Mode("full", "town", "::2", "0:200:2", (200, 400, 809), (10**3, 10**4, 10**5, 10**6), 12, 60)
-QUICK = Mode("quick", "town", "0:120:3", "0:60:3", (20, 40), (10**3, 10**4, 10**5), 3, 15)
+# The whole town at the full 10 Hz rate (1617 frames, 1.6 km): revisits in both directions. Every pose, because
+# the peers deskew with their own constant-velocity model, which a frame-thinned log breaks (tools/peers.py).
+FULL = Mode("full", "town", "0:1617", "0:200", (400, 800, 1617), (10**3, 10**4, 10**5, 10**6), 12, 60)
+QUICK = Mode("quick", "town", "0:240", "0:60", (80, 160, 240), (10**3, 10**4, 10**5), 3, 15)
 
 
 class Section:
@@ -201,7 +201,7 @@ def stage_section(mode: Mode, config, fingerprinter, log, reloc_log, out_dir: Pa
     kiss = odometry_only_timed(log, config, odometry_ms)
     kiss_median, _ = median_p95(np.array(odometry_ms))
 
-    images_ms, images = timings_ms(lambda frame: frame_representation(frame, fingerprinter.representation), [log[i] for i in range(len(log))])
+    images_ms, images = timings_ms(lambda frame: frame_representation(frame, fingerprinter.representation), (log[i] for i in range(len(log))))
     inference_ms, fingerprints = timings_ms(lambda image: fingerprinter.batch_representations(image[None])[0], images)
 
     map_dir = out_dir / "map"
@@ -499,7 +499,7 @@ def run(quick: bool = False, out: Path | None = None, console: Console | None = 
     header = (
         f"# locnet-slam bench ({mode.name})\n\nSimulated HDL-64 drive `{mode.route} {mode.map_frames}` (session 0, "
         f"{len(log)} frames) and `{mode.reloc_frames}` (session 1) from tools/output/bench_logs; fingerprints "
-        f"{fingerprinter.method}; at 3 m per frame every frame is a keyframe (2 m spacing). Shared machine: {load_average()} at the end; all figures are wall time under that load. "
+        f"{fingerprinter.method}; every pose, at the sensor's 10 Hz. Shared machine: {load_average()} at the end; all figures are wall time under that load. "
         f"Total bench time {time.perf_counter() - started:.0f} s.\n\nCommand: `locnet-slam bench{' --quick' if quick else ''}`"
     )
     write_report(out, header, sections)
@@ -510,7 +510,7 @@ def run(quick: bool = False, out: Path | None = None, console: Console | None = 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="short logs and index sizes up to 1e5 (< 2 min cached)")
+    parser.add_argument("--quick", action="store_true", help="short logs and index sizes up to 1e5 (~3 min cached)")
     parser.add_argument("--out", type=Path, default=None, help="Markdown report (default tools/output/bench[_quick].md)")
     args = parser.parse_args(argv)
     run(args.quick, args.out)

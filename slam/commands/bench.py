@@ -15,9 +15,9 @@ from slam.commands.common import console, fail
 EPILOG = """
 Examples:
 
-  locnet-slam bench --quick                          # < 2 min once its simulated logs are cached
+  locnet-slam bench --quick                          # ~3 min once its simulated logs are cached
 
-  locnet-slam bench --out tools/output/bench.md      # full: 300-frame drive, index up to 1e6, peers (< 15 min)
+  locnet-slam bench --out tools/output/bench.md      # full: the town at 10 Hz, index up to 1e6, peers (~20 min)
 """
 
 BENCH = Path(__file__).resolve().parents[2] / "tools" / "bench.py"
