@@ -120,12 +120,18 @@ class MapConfig(_Section):
 
 class RelocConfig(_Section):
     particles: int = 2000
-    top_k: int = Field(3, description="fingerprint matches used as a mixture observation (1: the paper's single match)")
+    top_k: int = Field(
+        1, description="fingerprint matches used as a mixture observation (1: the paper's single match; 3 converged "
+        "later in tools/bench_reloc.py)"
+    )
     observation_sigma: float = Field(3.0, description="Gaussian of particle distance to the matched keyframe (m)")
     motion_sigma_t: float = Field(0.1, description="odometry translation noise per frame (share of the step + 0.05 m)")
     motion_sigma_yaw_deg: float = 1.0
     initial_sigma: float = Field(3.0, description="global spread: position noise around the keyframes (m)")
-    outlier_likelihood: float = Field(0.05, description="likelihood floor, so one wrong match cannot wipe out the truth")
+    outlier_likelihood: float = Field(
+        0.01, description="likelihood floor, so one wrong match cannot wipe out the truth (0.05 needed ~4 matches in a row "
+        "to converge; ICP and the heading search guard against a wrong place)"
+    )
     resample_ess: float = Field(0.5, description="resample when the effective sample size drops below this share")
     injection_share: float = Field(
         0.25, description="an inconsistent observation redraws this share of particles around the matches, uniform yaw"
@@ -167,7 +173,7 @@ class RelocConfig(_Section):
     track_min_fitness: float = Field(0.5, description="tracking ICP fitness below this counts as a failure")
     track_max_jump: float = Field(1.0, description="ICP correction larger than this against odometry is a failure (m)")
     track_fine_correspondence: float | None = Field(
-        None, description="a passing tracking ICP is refined once more with this correspondence distance (m; None: no)"
+        0.3, description="a passing tracking ICP is refined once more with this correspondence distance (m; None: no)"
     )
     failures_to_lost: int = Field(3, description="consecutive failures before falling back to global MCL")
     max_odometry_step: float = Field(

@@ -93,7 +93,8 @@ def test_relocalizer_converges_tracks_and_refuses_unknown_places(kitti_scan):
         states.append(relocalizer.step(transform_points(inv(pose), kitti_scan), np.array([x, 0.0]), delta))
         previous = pose
     statuses = [s.status for s in states]
-    assert statuses[0] == SEARCHING and CONVERGED in statuses
+    # A perfect matcher and a scan that fits the map: one frame may be enough (the heading search confirms it).
+    assert CONVERGED in statuses
     assert set(statuses[statuses.index(CONVERGED) + 1 :]) == {TRACKING}
     t, r = pose_error(previous, states[-1].pose)
     assert t < 0.1 and np.degrees(r) < 0.5

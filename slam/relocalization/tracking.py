@@ -104,6 +104,13 @@ class MapRegistration:
         c = self.config.icp_max_correspondence
         return self.register(self.prepare_scan(points), initial, (4.0 * c, 2.0 * c, c))
 
+    def sharpen(self, scan: o3d.geometry.PointCloud, pose: np.ndarray) -> np.ndarray:
+        """One more ICP pass at ``track_fine_correspondence`` from a pose the gates accepted (they judged the
+        wider pass; this one only sharpens it). Unchanged when the option is off."""
+        if self.config.track_fine_correspondence is None:
+            return pose
+        return self.register(scan, pose, (self.config.track_fine_correspondence,)).pose
+
     def accepts(self, registration: Registration) -> bool:
         return registration.fitness >= self.config.track_min_fitness and registration.rmse <= self.config.icp_max_rmse
 
@@ -195,11 +202,8 @@ class PoseTracker:
             ok = self.registration.accepts(result) and jump <= self.config.track_max_jump
             if ok:
                 break
-        if ok and self.config.track_fine_correspondence is not None:
-            # The gates judged the wide pass; the narrow one only sharpens the pose.
-            result = self.registration.register(scan, result.pose, (self.config.track_fine_correspondence,))
         previous = self.pose
-        self.pose = result.pose if ok else self.pose @ odometry_delta
+        self.pose = self.registration.sharpen(scan, result.pose) if ok else self.pose @ odometry_delta
         self.motion = inv(previous) @ self.pose if ok else self.motion
         self.failures = 0 if ok else self.failures + 1
         return TrackStep(self.pose, result.fitness, ok, self.failures >= self.config.failures_to_lost)
