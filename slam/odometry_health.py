@@ -98,16 +98,14 @@ class OdometryHealth:
         out = [f"frame {i} skipped: {reason}" for i, reason in self.events["skipped"]]
         out += [f"frame {i}: {detail}: dropped frames? odometry may have lost track" for i, detail in self.events["gap"]]
         out += [f"frame {i}: {detail}" for i, detail in self.events["stamp"]]
-        for first, last, rows in _runs(self.featureless):
-            frames = f"frame {first}" if first == last else f"frames {first}-{last}"
+        for frames, rows in _runs(self.featureless):
             worst = min(row[1] for row in rows)
             out.append(
                 f"{frames}: featureless scans (horizontal constraint down to {worst:.4f}, "
                 f"below {self.config.min_horizontal_constraint}): "
                 "odometry may slide along the road"
             )
-        for first, last, rows in _runs(self.jumps):
-            frames = f"frame {first}" if first == last else f"frames {first}-{last}"
+        for frames, rows in _runs(self.jumps):
             speed, acceleration, rotation = np.max([row[1:] for row in rows], axis=0)
             config = self.config
             out.append(
@@ -115,8 +113,7 @@ class OdometryHealth:
                 f"{config.max_speed:g} m/s, {config.max_acceleration:g} m/s^2, {config.max_rotation_rate_deg:g} deg/s): "
                 "KISS-ICP probably lost track; its poses were kept, the map may be misaligned from here"
             )
-        for first, last, rows in _runs(self.unmatched):
-            frames = f"frame {first}" if first == last else f"frames {first}-{last}"
+        for frames, rows in _runs(self.unmatched):
             out.append(
                 f"{frames}: registration failed ({max(row[1] for row in rows):.0%} of the scan lands farther than "
                 f"{self.config.match_distance:g} m from the previous one, limit {self.config.max_unmatched_fraction:.0%}): "
@@ -126,12 +123,12 @@ class OdometryHealth:
         return out
 
 
-def _runs(rows: list[tuple]) -> list[tuple[int, int, list[tuple]]]:
-    """Rows whose first item (a frame index) follows the previous row's, grouped: (first, last, rows)."""
-    out: list[tuple[int, int, list[tuple]]] = []
+def _runs(rows: list[tuple]) -> list[tuple[str, list[tuple]]]:
+    """Rows whose first item (a frame index) follows the previous row's, grouped: ("frames A-B", rows)."""
+    groups: list[list[tuple]] = []
     for row in rows:
-        if out and row[0] == out[-1][1] + 1:
-            out[-1] = (out[-1][0], row[0], out[-1][2] + [row])
+        if groups and row[0] == groups[-1][-1][0] + 1:
+            groups[-1].append(row)
         else:
-            out.append((row[0], row[0], [row]))
-    return out
+            groups.append([row])
+    return [(f"frame {g[0][0]}" if len(g) == 1 else f"frames {g[0][0]}-{g[-1][0]}", g) for g in groups]
