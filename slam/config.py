@@ -163,7 +163,7 @@ class RelocConfig(_Section):
     heading_samples: int = Field(2000, description="scan structure points scored per coarse yaw")
     heading_radius: float = Field(2.0, description="a scored point counts when a map point is within this (m)")
     heading_min_fitness: float = Field(0.6, description="ICP fitness the heading search needs (stricter than tracking)")
-    icp_voxel: float = Field(0.5, description="scan voxel size before ICP against the map (m)")
+    icp_voxel: float = Field(0.5, description="voxel size of the scan and of the local map target in ICP against the map (m)")
     icp_max_correspondence: float = 1.0
     icp_max_rmse: float = Field(0.4, description="ICP inlier RMSE gate (m)")
     local_map_radius: float = Field(60.0, description="without submaps: ICP uses the map cloud within this radius (m)")

@@ -35,8 +35,10 @@ class MapRegistration:
     """ICP of scans against the prior map.
 
     The target is the map around the pose: the keyframe submaps nearest to it when ``submap`` is given (each
-    placed by its keyframe pose, normals estimated once per submap and cached: denser than the voxelized
-    global cloud, so the planes are better), else the global map cloud cropped to ``local_map_radius``.
+    placed by its keyframe pose, normals estimated once per submap on its dense points and cached: better
+    planes than the voxelized global cloud gives), else the global map cloud cropped to ``local_map_radius``.
+    Overlapping submaps repeat the same surfaces, so their union is voxelized at ``icp_voxel``: Open3D builds
+    a kd-tree of the target on every ICP call, and that build was most of the tracking time.
     """
 
     def __init__(
@@ -68,9 +70,11 @@ class MapRegistration:
         _, nearest = self._keyframe_xy.query(center_xy, k=k)
         key = tuple(sorted(np.atleast_1d(nearest).tolist()))
         if self._target is None or self._target[0] != key:
-            target = o3d.geometry.PointCloud()
+            union = o3d.geometry.PointCloud()
             for i in key:
-                target += self._placed_submap(i)
+                union += self._placed_submap(i)
+            target = union.voxel_down_sample(self.config.icp_voxel)
+            target.normalize_normals()  # voxelizing averages the normals of a voxel
             self._submaps = {i: self._submaps[i] for i in key}  # keep only the submaps in use
             self._target = (key, target)
         return self._target[1]
