@@ -31,9 +31,10 @@ class KeyframeSelector:
         self._last_keyframe_pose: np.ndarray | None = None
 
     def add_scan(self, pose: np.ndarray, points: np.ndarray) -> None:
-        """Remember a deskewed scan (sensor frame) at its odometry pose for the next submaps."""
-        near = np.linalg.norm(points, axis=1) <= self.config.submap_max_range
-        self._recent.append((pose.copy(), voxelize(points[near], self.config.submap_voxel).astype(np.float32)))
+        """Remember a deskewed scan (sensor frame, already voxelized at ``submap_voxel``: the mapping
+        pipeline voxelizes each scan once for all its stages) at its odometry pose for the next submaps."""
+        near = np.einsum("ij,ij->i", points, points) <= self.config.submap_max_range**2
+        self._recent.append((pose.copy(), points[near].astype(np.float32)))
 
     def is_keyframe(self, pose: np.ndarray) -> bool:
         if self._last_keyframe_pose is None:

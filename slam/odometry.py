@@ -53,15 +53,25 @@ def deskew_scan(points: np.ndarray, times: np.ndarray, motion: np.ndarray, secon
 
     ``motion``: the sensor's motion (4x4, previous frame -> its successor) over ``seconds``; a point at time
     t sees the fraction (t - reference) / seconds of it (the constant-velocity model, ``scaled_motion``)."""
-    fraction = ((np.asarray(times, dtype=float) - reference) / seconds)[:, None]
+    fraction = (np.asarray(times, dtype=float) - reference) / seconds
     rotvec = Rotation.from_matrix(motion[:3, :3]).as_rotvec()
     angle = float(np.linalg.norm(rotvec))
-    rotated = points
-    if angle > 1e-12:  # Rodrigues about the one axis every point shares: ~5x faster than a matrix per point
-        axis = rotvec / angle
-        cos, sin = np.cos(fraction * angle), np.sin(fraction * angle)
-        rotated = points * cos + np.cross(axis, points) * sin + (points @ axis)[:, None] * axis * (1.0 - cos)
-    return rotated + fraction * motion[:3, 3]
+    if angle <= 1e-12:
+        return points + fraction[:, None] * motion[:3, 3]
+    # Every point turns about the same axis: in axes whose z is that axis the turn is a 2D rotation of x, y,
+    # ~4x cheaper than a matrix per point.
+    z = rotvec / angle
+    x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    axes = np.stack([x, np.cross(z, x), z])  # rows: the axis frame's unit vectors
+    local = np.einsum("ij,nj->ni", axes, points)
+    cos, sin = np.cos(fraction * angle), np.sin(fraction * angle)
+    turned = np.empty_like(local)
+    turned[:, 0] = local[:, 0] * cos - local[:, 1] * sin
+    turned[:, 1] = local[:, 0] * sin + local[:, 1] * cos
+    turned[:, 2] = local[:, 2]
+    turned += fraction[:, None] * (axes @ motion[:3, 3])
+    return np.einsum("ji,nj->ni", axes, turned)
 
 
 class Odometry:

@@ -49,9 +49,9 @@ def make_frame(
     for name, values in (("intensity", intensity), ("ring", ring), ("time", times)):
         if values is not None and len(values) != len(points):
             raise DataError(f"{source}: {len(values)} {name} values for {len(points)} points")
-    finite = np.isfinite(points).all(axis=1)
     with np.errstate(invalid="ignore", over="ignore"):  # non-finite points fail the range test anyway
         squared = np.einsum("ij,ij->i", points, points)
+        finite = np.isfinite(squared)  # NaN / inf coordinates make the sum so (so do absurd ones > 1e154 m)
         keep = finite & (squared >= config.min_range**2) & (squared <= config.max_range**2)
     n_valid = int(np.count_nonzero(keep))
     if n_valid < config.min_points:
