@@ -55,6 +55,25 @@ def test_tracker_corrects_odometry_and_detects_failure(kitti_scan, registration)
     assert [s.lost for s in steps] == [False] * (config.failures_to_lost - 1) + [True]
 
 
+def test_overlapping_submaps_make_one_voxelized_target_that_still_tracks(kitti_scan):
+    """Eight keyframes 1 m apart see the same street: their union repeats each surface ~8 times. The ICP
+    target keeps one point per ``icp_voxel`` with unit normals (Open3D rebuilds its kd-tree on every
+    call, so a duplicated target is paid for per frame), and tracking against it stays centimetre-exact."""
+    config = RelocConfig()
+    keyframe_poses = np.stack([se2_to_se3(float(i), 0.0, 0.0) for i in range(8)])
+    submaps = [transform_points(inv(pose), kitti_scan) for pose in keyframe_poses]  # each in its own frame
+    registration = MapRegistration(kitti_scan, config, keyframe_poses, lambda i: submaps[i])
+    target = registration.local_map(np.array([3.5, 0.0]))
+    one_scan = np.asarray(registration.prepare_scan(kitti_scan).points)
+    assert len(target.points) <= 1.1 * len(one_scan)  # not 8x: the duplicates are merged
+    assert np.allclose(np.linalg.norm(np.asarray(target.normals), axis=1), 1.0)
+    truth = se2_to_se3(3.6, 0.3, np.radians(2.0))
+    tracker = PoseTracker(registration, config, se2_to_se3(3.0, 0.0, 0.0))
+    step = tracker.track(transform_points(inv(truth), kitti_scan), se2_to_se3(0.9, 0.0, 0.0))  # 0.4 m, 2 deg off
+    t, r = pose_error(truth, step.pose)
+    assert step.ok and t < 0.05 and np.degrees(r) < 0.2
+
+
 def test_heading_search_finds_an_unknown_heading(kitti_scan, registration):
     """Known place, unknown heading (what range-only MCL knows first): the yaw search plus ICP finds it."""
     truth = se2_to_se3(1.0, 0.5, np.radians(137.0))

@@ -47,7 +47,7 @@ from slam.datasets.registry import open_drive_log  # noqa: E402
 from slam.map_io import load_prior_map  # noqa: E402
 from slam.mapping import MappingPipeline, MappingResult  # noqa: E402
 from slam.pose_graph import PoseGraph  # noqa: E402
-from slam.relocalization.pipeline import RelocalizationPipeline, Relocalizer  # noqa: E402
+from slam.relocalization.pipeline import RelocalizationPipeline, Relocalizer, submap_source  # noqa: E402
 from slam.relocalization.tracking import PoseTracker  # noqa: E402
 from slam.sim import simulate_drive  # noqa: E402
 from slam.types import LoopCandidate, inv, yaw_of  # noqa: E402
@@ -179,7 +179,8 @@ def isam2_updates(keyframe_poses: np.ndarray, config: PipelineConfig, loop_every
 
 def mcl_and_query(prior, reloc_fingerprints: np.ndarray, deltas: list, config: PipelineConfig):
     """Per-frame times (ms) of the kd-tree match and of the MCL update (predict + weight + resample)."""
-    relocalizer = Relocalizer(prior.keyframe_poses, prior.fingerprints, prior.map_cloud, config.reloc)
+    # The keyframe submaps as ICP targets, as `relocalize` uses them.
+    relocalizer = Relocalizer(prior.keyframe_poses, prior.fingerprints, prior.map_cloud, config.reloc, submap_source(prior))
     query_ms, matches = timings_ms(relocalizer.match, [(f,) for f in reloc_fingerprints])
     steps = [(None if i == 0 else (d[0, 3], d[1, 3], yaw_of(d)), observed) for i, (d, (observed, _)) in enumerate(zip(deltas, matches))]
     mcl_ms, _ = timings_ms(relocalizer.filter.step, steps)
@@ -187,7 +188,7 @@ def mcl_and_query(prior, reloc_fingerprints: np.ndarray, deltas: list, config: P
 
 
 def tracking_ms(relocalizer: Relocalizer, log, odometry_poses: np.ndarray, start_pose: np.ndarray, count: int, config) -> np.ndarray:
-    """Per-frame ICP tracking against the map cloud, replaying the mapping log (the map's own frame)."""
+    """Per-frame ICP tracking against the map (its keyframe submaps), replaying the mapping log (the map's own frame)."""
     tracker = PoseTracker(relocalizer.registration, config.reloc, start_pose)
     inputs = [(log[i].points, inv(odometry_poses[i - 1]) @ odometry_poses[i]) for i in range(1, min(count + 1, len(log)))]
     ms, _ = timings_ms(tracker.track, inputs)
@@ -244,7 +245,7 @@ def stage_section(mode: Mode, config, fingerprinter, log, reloc_log, out_dir: Pa
         ("iSAM2 update", "every keyframe", isam_ms),
         ("iSAM2 update with a loop factor", "accepted loops", isam_loop_ms),
         ("MCL update", "every reloc frame until converged", mcl_ms),
-        ("ICP tracking (against the map cloud)", "every reloc frame once tracking", track_ms),
+        ("ICP tracking (against the map's submaps)", "every reloc frame once tracking", track_ms),
     ]
     for name, runs, ms in rows:
         if len(ms) == 0:
