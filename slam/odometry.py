@@ -58,8 +58,8 @@ def deskew_scan(points: np.ndarray, times: np.ndarray, motion: np.ndarray, secon
     angle = float(np.linalg.norm(rotvec))
     if angle <= 1e-12:
         return points + fraction[:, None] * motion[:3, 3]
-    # Every point turns about the same axis: in axes whose z is that axis the turn is a 2D rotation of x, y,
-    # ~4x cheaper than a matrix per point.
+    # Every point turns about the same axis: in axes whose z is that axis the turn is a 2D rotation of x, y
+    # (120k points: 12 ms, against 15.5 ms for Rodrigues' formula with np.cross).
     z = rotvec / angle
     x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
     x /= np.linalg.norm(x)
