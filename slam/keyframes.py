@@ -2,7 +2,7 @@
 
 A new keyframe starts after ``distance`` metres or ``rotation_deg`` degrees of motion since the last one.
 Its submap is the last ``submap_frames`` deskewed scans (cropped to ``submap_max_range``), each placed by
-odometry in the keyframe's own frame and voxelized together with open3d. Only those few scans are kept,
+odometry in the keyframe's own frame and voxelized together. Only those few scans are kept,
 each already voxelized, so memory grows with the number of keyframes, never with raw scans.
 """
 
@@ -11,15 +11,16 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
-import open3d as o3d
+from kiss_icp.voxelization import voxel_down_sample
 
 from slam.config import KeyframeConfig
 from slam.types import inv, pose_error, transform_points
 
 
 def voxelize(points: np.ndarray, voxel: float) -> np.ndarray:
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-    return np.asarray(cloud.voxel_down_sample(voxel).points)
+    """One point per voxel, the first, as KISS-ICP keeps its map (a measured point, not a blend of the
+    surfaces a voxel cuts); its voxel grid is ~5x faster than Open3D's, which averages each voxel."""
+    return voxel_down_sample(np.asarray(points, dtype=np.float64), voxel)
 
 
 class KeyframeSelector:

@@ -17,8 +17,6 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-import torch
-
 from slam.config import PipelineConfig
 from slam.datasets.base import DriveLog
 from slam.datasets.scans import iter_frames
@@ -29,6 +27,7 @@ from slam.metrics import absolute_trajectory_error, kitti_drift
 from slam.odometry import Odometry
 from slam.odometry_health import OdometryHealth
 from slam.pose_graph import PoseGraph
+from slam.threads import frame_loop_threads
 from slam.types import DataError, Frame, Keyframe, LoopClosure, inv, transform_points
 from slam.verification import LoopVerifier, PreparedSubmap
 from slam.viz import Visualizer
@@ -108,13 +107,9 @@ class MappingPipeline:
 
     def run(self) -> MappingResult:
         # One scan per keyframe is a tiny network input: a second torch thread only adds OpenMP spin-waits,
-        # which on a busy 2-core machine turned ~2 ms inferences into ~150 ms ones.
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        try:
+        # which on a busy 2-core machine turned ~2 ms inferences into ~150 ms ones (see slam.threads).
+        with frame_loop_threads():
             return self._run()
-        finally:
-            torch.set_num_threads(threads)
 
     def _run(self) -> MappingResult:
         started = time.perf_counter()
@@ -175,8 +170,13 @@ class MappingPipeline:
         self.odometry_poses.append(pose)
         self.stamps.append(frame.stamp)
         with self._timed("submaps"):
-            # Voxelized once, uncropped: the submaps crop it, the health check uses all of it.
-            scan = voxelize(self.odometry.last_scan, self.config.keyframes.submap_voxel)
+            # Voxelized once, uncropped: the submaps crop it, the health check uses all of it. At the default
+            # voxel sizes KISS-ICP has voxelized it already, for its own map.
+            voxel = self.config.keyframes.submap_voxel
+            if np.isclose(voxel, self.odometry.downsample_voxel):
+                scan = self.odometry.last_scan_downsampled
+            else:
+                scan = voxelize(self.odometry.last_scan, voxel)
             self.selector.add_scan(pose, scan)
         return pose, scan
 

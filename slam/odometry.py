@@ -58,20 +58,33 @@ def deskew_scan(points: np.ndarray, times: np.ndarray, motion: np.ndarray, secon
     angle = float(np.linalg.norm(rotvec))
     if angle <= 1e-12:
         return points + fraction[:, None] * motion[:3, 3]
-    # Every point turns about the same axis: in axes whose z is that axis the turn is a 2D rotation of x, y
-    # (120k points: 12 ms, against 15.5 ms for Rodrigues' formula with np.cross).
+    # Every point turns about the same axis: in axes whose z is that axis the turn is a 2D rotation of x, y.
+    # Coordinates as contiguous rows (3, N) rather than strided columns: 120k points in 6 ms, against 15.5 ms
+    # for Rodrigues' formula with np.cross and 12 ms for the same turn on (N, 3) columns.
     z = rotvec / angle
     x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
     x /= np.linalg.norm(x)
     axes = np.stack([x, np.cross(z, x), z])  # rows: the axis frame's unit vectors
-    local = np.einsum("ij,nj->ni", axes, points)
+    u, v, w = axes @ points.T
     cos, sin = np.cos(fraction * angle), np.sin(fraction * angle)
-    turned = np.empty_like(local)
-    turned[:, 0] = local[:, 0] * cos - local[:, 1] * sin
-    turned[:, 1] = local[:, 0] * sin + local[:, 1] * cos
-    turned[:, 2] = local[:, 2]
-    turned += fraction[:, None] * (axes @ motion[:3, 3])
-    return np.einsum("ji,nj->ni", axes, turned)
+    turned = np.empty((3, len(points)))
+    np.multiply(u, cos, out=turned[0])
+    turned[0] -= v * sin
+    np.multiply(u, sin, out=turned[1])
+    turned[1] += v * cos
+    turned[2] = w
+    turned += np.outer(axes @ motion[:3, 3], fraction)
+    return turned.T @ axes
+
+
+class _KissICP(KissICP):
+    """KISS-ICP that keeps the scan it voxelized for its local map: the mapping pipeline's submaps reuse it."""
+
+    last_downsampled: np.ndarray = np.zeros((0, 3))
+
+    def voxelize(self, iframe):
+        source, self.last_downsampled = super().voxelize(iframe)
+        return source, self.last_downsampled
 
 
 class Odometry:
@@ -80,10 +93,12 @@ class Odometry:
     def __init__(self, odometry: OdometryConfig, data: DataConfig):
         self.odometry_config = odometry
         self.data_config = data
-        self._icp = KissICP(kiss_config(odometry, data))
+        self._icp = _KissICP(kiss_config(odometry, data))
+        self.downsample_voxel = 0.5 * self._icp.config.mapping.voxel_size  # KISS-ICP's voxel for its map
         self.poses: list[np.ndarray] = []
-        self.last_scan: np.ndarray = np.zeros((0, 3))  # the deskewed, range-cropped scan (sensor frame at the stamp)
         self._stamps: list[float] = []
+        self._scan = np.zeros((0, 3))  # the last deskewed, range-cropped scan, sensor frame at mid-sweep ...
+        self._stamp_T_reference = np.eye(4)  # ... and that frame in the stamp's
 
     def _frame_interval(self) -> float:
         """Seconds between the last two frames (the span of ``last_delta``)."""
@@ -98,12 +113,22 @@ class Odometry:
             reference = 0.5 * float(frame.times.min() + frame.times.max())  # mid-sweep (see the module docstring)
             points = deskew_scan(points, frame.times, velocity, seconds, reference)
             stamp_T_reference = scaled_motion(velocity, reference / seconds)
-        scan, _ = self._icp.register_frame(points, np.array([]))
-        self.last_scan = transform_points(stamp_T_reference, scan)
+        self._scan, _ = self._icp.register_frame(points, np.array([]))
+        self._stamp_T_reference = stamp_T_reference
         pose = self._icp.last_pose @ inv(stamp_T_reference)
         self.poses.append(pose)
         self._stamps.append(float(frame.stamp))
         return pose
+
+    @property
+    def last_scan(self) -> np.ndarray:
+        """The last deskewed, range-cropped scan (N, 3), sensor frame at the stamp."""
+        return transform_points(self._stamp_T_reference, self._scan)
+
+    @property
+    def last_scan_downsampled(self) -> np.ndarray:
+        """``last_scan`` as KISS-ICP voxelized it for its map: one point per ``downsample_voxel`` voxel."""
+        return transform_points(self._stamp_T_reference, self._icp.last_downsampled)
 
     @property
     def last_delta(self) -> np.ndarray:

@@ -50,6 +50,7 @@ from slam.pose_graph import PoseGraph  # noqa: E402
 from slam.relocalization.pipeline import RelocalizationPipeline, Relocalizer, submap_source  # noqa: E402
 from slam.relocalization.tracking import PoseTracker  # noqa: E402
 from slam.sim import simulate_drive  # noqa: E402
+from slam.threads import frame_loop_threads  # noqa: E402
 from slam.types import LoopCandidate, inv, yaw_of  # noqa: E402
 from slam.verification import LoopVerifier  # noqa: E402
 
@@ -485,7 +486,8 @@ def run(quick: bool = False, out: Path | None = None, console: Console | None = 
     sections = []
     with tempfile.TemporaryDirectory(prefix="locnet-bench-") as scratch:
         console.print("stages and end-to-end runs ...")
-        stages, end_to_end, shared = stage_section(mode, config, fingerprinter, log, reloc_log, Path(scratch))
+        with frame_loop_threads():  # per-stage timings under the pipelines' thread limits, baseline included
+            stages, end_to_end, shared = stage_section(mode, config, fingerprinter, log, reloc_log, Path(scratch))
         sections += [stages, end_to_end]
         console.print(stages.rich(), end_to_end.rich(), f"[dim]{load_average()}[/]")
     console.print("index scaling ...")

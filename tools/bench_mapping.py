@@ -52,6 +52,7 @@ from slam.mapping import MappingPipeline  # noqa: E402
 from slam.metrics import absolute_trajectory_error, kitti_drift  # noqa: E402
 from slam.odometry import Odometry  # noqa: E402
 from slam.sim import simulate_drive  # noqa: E402
+from slam.threads import frame_loop_threads  # noqa: E402
 from slam.types import inv, pose_error  # noqa: E402
 
 OUTPUT = Path(__file__).resolve().parent / "output"
@@ -81,9 +82,11 @@ def loop_precision(log, result) -> tuple[int, int]:
 
 
 def odometry_only(log, config) -> tuple[np.ndarray, float]:
+    """KISS-ICP odometry alone, under the same thread limits as the mapping pipeline."""
     odometry = Odometry(config.odometry, config.data)
     started = time.perf_counter()
-    poses = np.stack([odometry.register_frame(log[i]) for i in range(len(log))])
+    with frame_loop_threads():
+        poses = np.stack([odometry.register_frame(log[i]) for i in range(len(log))])
     return poses, len(log) / (time.perf_counter() - started)
 
 

@@ -31,6 +31,7 @@ from slam.datasets.scans import iter_frames
 from slam.odometry import Odometry
 from slam.relocalization.mcl import ParticleFilter
 from slam.relocalization.tracking import MapRegistration, PoseTracker
+from slam.threads import frame_loop_threads
 from slam.trajectory_io import write_trajectory
 from slam.types import DataError, Frame, inv, pose_error, se2_to_se3, transform_points, yaw_of
 from slam.viz import Visualizer
@@ -366,6 +367,10 @@ class RelocalizationPipeline:
             raise DataError(f"{self.log.path}: the drive log has no frames")
 
     def run(self) -> RelocResult:
+        with frame_loop_threads():  # the cores go to KISS-ICP and Open3D (see slam.threads)
+            return self._run()
+
+    def _run(self) -> RelocResult:
         relocalizer = Relocalizer(
             self.prior_map.keyframe_poses, self.prior_map.fingerprints, self.prior_map.map_cloud, self.config.reloc,
             submap_source(self.prior_map),
