@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from slam.sim.routes import consistent_heights, load_route, road_attitude
+from slam.sim.routes import bounded_grade, consistent_heights, load_route, road_attitude
 from slam.sim.world import World
 from slam.sim.sensors import SensorProfile
 from slam.sim.simulate import DriveSimulator
@@ -53,6 +53,30 @@ def test_a_revisit_sees_the_same_world(route, first, later):
     close = np.linalg.norm(b - simulator.poses[later, :3, 3], axis=1) < 30.0
     gap, _ = cKDTree(a).query(b[close])
     assert np.median(gap) < 0.3, f"{route} {first}/{later}: the same place, median world-frame gap {np.median(gap):.2f} m"
+
+
+def test_bounded_grade_takes_out_a_climb_made_while_standing():
+    # 20 m of a real 6 % hill, a 3 s stop during which the GPS height climbs 0.18 m per frame, 20 m more.
+    x = np.r_[np.arange(0.0, 20.0, 1.0), np.full(30, 20.0), np.arange(21.0, 41.0, 1.0)]
+    z = 0.06 * x + np.r_[np.zeros(20), 0.18 * np.arange(1, 31), np.full(20, 5.4)]
+    poses = np.tile(np.eye(4), (len(x), 1, 1))
+    poses[:, 0, 3], poses[:, 2, 3] = x, z
+    fixed = bounded_grade(poses)
+    assert np.array_equal(fixed[:, :2], poses[:, :2]) and np.array_equal(fixed[:20], poses[:20])
+    stop_climb = fixed[49, 2, 3] - fixed[19, 2, 3]  # the 1 m into the stop at 20 %, then the noise allowance
+    assert 5.4 > stop_climb - 0.06 and stop_climb <= 0.2 * 1.0 + 30 * 0.005 + 1e-9
+    assert np.allclose(np.diff(fixed[50:, 2, 3]), np.diff(poses[50:, 2, 3]))  # the hill goes on as it was
+    hill = poses[:20].copy()
+    assert bounded_grade(hill) is hill  # nothing to take out: the very same poses
+
+
+@needs_kitti
+def test_the_kitti08_start_is_a_road_not_a_wall():
+    # KITTI 08's GT climbs 1.8 m/s for 7 s whatever the speed: raw, the road rose 4.4 m while the car rolled 1.3 m.
+    poses = load_route("kitti08").poses
+    frame = DriveSimulator(poses[:60], SENSOR).scan(40)
+    near = (np.linalg.norm(frame.points[:, :2], axis=1) > 3.0) & (np.linalg.norm(frame.points[:, :2], axis=1) < 8.0)
+    assert abs(np.median(frame.points[near, 2]) + 1.73) < 0.3
 
 
 def test_road_attitude_sits_the_sensor_on_the_road():

@@ -36,7 +36,7 @@ from rich.table import Table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling bench_*.py scripts
 from bench_mapping import loop_precision, odometry_only, trajectory_figures  # noqa: E402
-from peers import kiss_slam_peer, map_closures_peer, peak_rss, within_gate  # noqa: E402,F401 (within_gate: tests)
+from peers import kiss_slam_peer, map_closures_peer, peak_rss, read_into_page_cache, within_gate  # noqa: E402,F401 (within_gate: tests)
 
 from locnet.index import FingerprintIndex  # noqa: E402
 from locnet.inference import load_fingerprinter  # noqa: E402
@@ -139,6 +139,7 @@ def cached_log(route: str, session: int, frames: str, config: PipelineConfig):
     folder = LOGS / f"{route}_hdl64{f'_s{session}' if session else ''}_{frames.replace(':', '-')}"
     if not folder.exists():
         simulate_drive(route, "hdl64", session, folder, FrameRange.parse(frames), seed=0, progress=True)
+    read_into_page_cache(folder)  # every system below then reads it from memory, the baseline included
     return open_drive_log(folder, config.data)
 
 

@@ -42,7 +42,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling peers.py
-from peers import kiss_slam_peer, map_closures_peer, peak_rss  # noqa: E402
+from peers import kiss_slam_peer, map_closures_peer, peak_rss, read_into_page_cache  # noqa: E402
 
 from locnet.inference import load_fingerprinter  # noqa: E402
 from slam.config import load_config  # noqa: E402
@@ -105,6 +105,7 @@ def revisit_frames(gt: np.ndarray, period: float = 0.1) -> int:
 
 def run_system(system: str, log, config, fingerprinter) -> dict:
     """One system on the log: the figures of one table row (JSON-serialisable)."""
+    read_into_page_cache(log.path)
     load, cpu = os.getloadavg()[0], time.process_time()
     if system == "locnet-slam":
         result, rss = peak_rss(MappingPipeline(log, config, fingerprinter).run)
@@ -135,7 +136,8 @@ def markdown(rows: dict, routes: list[str], command: str) -> str:
         "Simulated HDL-64 scans on the real KITTI trajectories (segments around a real revisit, see the table of "
         "`tools/bench_mapping.py`) and on the built-in town, all at the full 10 Hz rate (every pose: the peers' own "
         "deskew needs it). Same frames for every system. A loop is true when it is within 0.5 m and 2 deg of the "
-        "ground-truth relative pose. Hz includes reading the frames; CPU Hz is frames per second of the process's own "
+        "ground-truth relative pose. Hz includes reading the frames (from memory: the log's files are read once before "
+        "each system runs, so that none pays the disk alone); CPU Hz is frames per second of the process's own "
         "CPU time (user + system, all threads), which other jobs on the machine do not inflate; peak RSS is the process's high-water mark "
         "while the system ran (it includes the ~1 GB of libraries loaded before). Shared 2-core machine: the 1-min "
         "load average at the start of each run is shown.",

@@ -20,13 +20,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+import open3d as o3d
 
 from locnet.inference import DEFAULT_WEIGHTS, load_fingerprinter
 from slam.config import PipelineConfig
 from slam.datasets import open_drive_log
 from slam.datasets.base import FrameRange
 from slam.map_io import PriorMap, load_prior_map
-from slam.keyframes import voxelize
 from slam.odometry import Odometry
 from slam.relocalization.pipeline import (
     CONVERGED,
@@ -50,8 +50,6 @@ def simulated(cache: Path, route: str, session: int, sensor: str, frames: str) -
 
 
 def ground_truth_map(log_path: Path, config: PipelineConfig, fingerprinter) -> PriorMap:
-    import open3d as o3d
-
     log = open_drive_log(log_path, config.data)
     keyframes = np.flatnonzero(_every(log.gt_poses, config.keyframes.distance))
     cloud, fingerprints = o3d.geometry.PointCloud(), []
@@ -90,7 +88,9 @@ def session_inputs(log, config: PipelineConfig, fingerprinter, needed: set[int])
         odometry.register_frame(frame)
         stamps[i] = frame.stamp
         if i in needed:
-            scan = voxelize(odometry.last_scan, config.reloc.icp_voxel).astype(np.float32)
+            # Open3D's voxel centroids, as the relocalizer's own MapRegistration.prepare_scan makes them.
+            cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(odometry.last_scan)).voxel_down_sample(config.reloc.icp_voxel)
+            scan = np.asarray(cloud.points, dtype=np.float32)
             frames[i] = (scan, fingerprinter(frame), odometry.last_delta if i else np.eye(4))
     return frames, stamps
 

@@ -4,7 +4,9 @@ Each runs the peer's own pipeline with its defaults and its own deskew (so it ne
 frame-thinned one its constant-velocity deskew spreads several frames of motion over one sweep) and returns
 its per-frame poses, Hz (frame reading included, as for every system benchmarked here), the loop closures
 it accepted and how many of them are true: within 0.5 m and 2 deg of the ground-truth relative pose.
-``peak_rss`` measures any of them (or our pipeline) the same way.
+``peak_rss`` measures any of them (or our pipeline) the same way; ``read_into_page_cache`` before each run
+makes every system read the log from memory (otherwise the first one alone pays the disk: cold, reading a
+simulated HDL-64 frame took 20-33 ms here against 10 ms warm).
 """
 
 from __future__ import annotations
@@ -26,6 +28,15 @@ def _status_kib(field: str) -> int:
         if line.startswith(field + ":"):
             return int(line.split()[1])
     raise RuntimeError(f"/proc/self/status has no {field}")
+
+
+def read_into_page_cache(folder: Path | str) -> None:
+    """Reads every file under ``folder`` once (timings then exclude disk latency, as a live sensor would)."""
+    for path in sorted(Path(folder).rglob("*")):
+        if path.is_file():
+            with path.open("rb") as handle:
+                while handle.read(1 << 24):
+                    pass
 
 
 def peak_rss(fn: Callable, *args, **kwargs):

@@ -56,12 +56,13 @@ def make_frame(
     n_valid = int(np.count_nonzero(keep))
     if n_valid < config.min_points:
         raise BadFrameError(f"{source}: {_why_too_few(points, finite, squared, n_valid, config)}")
+    kept = np.flatnonzero(keep)  # indices: take() is ~10x faster than a boolean mask on (N, 3) rows
     frame = Frame(
-        points=points[keep],
+        points=points.take(kept, axis=0),
         stamp=float(stamp),
-        intensity=None if intensity is None else np.asarray(intensity, dtype=np.float32)[keep],
-        ring=None if ring is None else np.asarray(ring).astype(np.int16)[keep],
-        times=None if times is None else np.asarray(times, dtype=np.float64)[keep],
+        intensity=None if intensity is None else np.asarray(intensity).take(kept).astype(np.float32, copy=False),
+        ring=None if ring is None else np.asarray(ring).take(kept).astype(np.int16, copy=False),
+        times=None if times is None else np.asarray(times).take(kept).astype(np.float64, copy=False),
         source=source,
     )
     if frame.ring is None:

@@ -162,7 +162,27 @@ def _kitti_route(name: str) -> Route:
     Tr = read_calib_tr(root / "calib" / f"{calib}.txt")
     camera_poses, _ = read_trajectory_file(pose_file)
     stamps = np.loadtxt(root / "poses" / f"{sequence}_times.txt", ndmin=1)
-    return Route(name, road_attitude(consistent_heights(camera_to_lidar_poses(camera_poses, Tr))), stamps)
+    return Route(name, road_attitude(consistent_heights(bounded_grade(camera_to_lidar_poses(camera_poses, Tr)))), stamps)
+
+
+def bounded_grade(poses: np.ndarray, max_grade: float = 0.2, noise: float = 0.005) -> np.ndarray:
+    """``poses`` whose height changes by at most ``max_grade`` times each step's horizontal travel, plus
+    ``noise`` metres; the excess climb is taken out of that step and every later one.
+
+    The world's ground follows the route's heights, so a GPS altitude drift becomes terrain. KITTI 08's ground
+    truth climbs at a steady 1.8 m/s for its first 7 s whatever the car's speed: 10 m over 25 m of road, 4.4 m
+    of it while the car rolled 1.3 m, which built a wall of ground around the road that no odometry can
+    follow. The other routes (00, 02, 05, 06) have no such step and come back unchanged.
+    """
+    z = poses[:, 2, 3]
+    climb = np.diff(z)
+    limit = max_grade * np.linalg.norm(np.diff(poses[:, :2, 3], axis=0), axis=1) + noise
+    excess = climb - np.clip(climb, -limit, limit)
+    if not excess.any():
+        return poses
+    out = poses.copy()
+    out[1:, 2, 3] -= np.cumsum(excess)
+    return out
 
 
 def road_attitude(poses: np.ndarray, baseline: float = 2.0) -> np.ndarray:
