@@ -2,7 +2,7 @@
 
 A new keyframe starts after ``distance`` metres or ``rotation_deg`` degrees of motion since the last one.
 Its submap is the last ``submap_frames`` deskewed scans (cropped to ``submap_max_range``), each placed by
-odometry in the keyframe's own frame and voxelized together. Only those few scans are kept,
+odometry in the keyframe's own frame and voxelized together (voxel centroids). Only those few scans are kept,
 each already voxelized, so memory grows with the number of keyframes, never with raw scans.
 """
 
@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
+import open3d as o3d
 from kiss_icp.voxelization import voxel_down_sample
 
 from slam.config import KeyframeConfig
@@ -18,8 +19,8 @@ from slam.types import inv, pose_error, transform_points
 
 
 def voxelize(points: np.ndarray, voxel: float) -> np.ndarray:
-    """One point per voxel, the first, as KISS-ICP keeps its map (a measured point, not a blend of the
-    surfaces a voxel cuts); its voxel grid is ~5x faster than Open3D's, which averages each voxel."""
+    """One point per voxel, the first, as KISS-ICP keeps its map: ~5x faster than Open3D's voxel grid, which
+    averages each voxel. For one scan per frame; a keyframe's submap averages (``take_keyframe``)."""
     return voxel_down_sample(np.asarray(points, dtype=np.float64), voxel)
 
 
@@ -48,4 +49,7 @@ class KeyframeSelector:
         self._last_keyframe_pose = pose.copy()
         keyframe_T_world = inv(pose)
         parts = [transform_points(keyframe_T_world @ scan_pose, points) for scan_pose, points in self._recent]
-        return voxelize(np.concatenate(parts), self.config.submap_voxel).astype(np.float32)
+        # Voxel centroids here: five scans' points of a surface average out their range noise (simulated
+        # kitti06: ATE 0.069 m, against 0.075 m with KISS-ICP's first point per voxel).
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.concatenate(parts).astype(np.float64)))
+        return np.asarray(cloud.voxel_down_sample(self.config.submap_voxel).points, dtype=np.float32)

@@ -7,7 +7,8 @@ LocNet fingerprints are rotation invariant, so a candidate says nothing about th
    about z; each yaw is scored by the share of its points within ``coarse_radius`` of a match structure
    point (one scipy kd-tree, built once);
 2. refines the best ``yaw_hypotheses`` yaws with Open3D ICP (point-to-plane or generalized ICP), first
-   at ``coarse_radius`` then at ``max_correspondence``, and keeps the best fitness;
+   both submaps voxelized at ``coarse_radius`` / 2 with correspondences up to ``coarse_radius``, then every
+   point up to ``max_correspondence``, and keeps the best fitness;
 3. accepts only when every gate passes (the first that fails is the ``reason``):
    - the registration moved the query by at most ``max_loop_offset`` (farther lies outside what a
      search started at zero offset can find reliably; candidates that odometry already places farther
@@ -57,7 +58,7 @@ class PreparedSubmap:
     """One submap ready for verification (``LoopVerifier.prepare``)."""
 
     cloud: o3d.geometry.PointCloud  # every point, with normals: the ICP source or target
-    coarse: o3d.geometry.PointCloud  # ``cloud`` voxelized at coarse_radius / 2: the wide first ICP passes
+    coarse: o3d.geometry.PointCloud  # ``cloud`` voxelized at coarse_radius / 2, with normals: the wide first ICP passes
     structure: np.ndarray  # (S, 3) the non-ground points: yaw score and fitness
     structure_cloud: o3d.geometry.PointCloud  # the same, for open3d's fitness evaluation (as a query)
     structure_tree: cKDTree  # the same, for the coarse yaw score (as a match)
@@ -76,9 +77,12 @@ class LoopVerifier:
         c = self.config
         cloud = _cloud(points, c.normal_radius)
         structure = self.structure(points)
+        # The wide first passes need few points, as source and as target (Open3D builds the target's kd-tree
+        # on every ICP call); normals of its own, since averaging unoriented normals in a voxel can cancel them.
+        coarse = _cloud(np.asarray(cloud.voxel_down_sample(c.coarse_radius / 2).points), c.coarse_radius)
         return PreparedSubmap(
             cloud=cloud,
-            coarse=cloud.voxel_down_sample(c.coarse_radius / 2),  # the wide first pass needs few points
+            coarse=coarse,
             structure=structure,
             structure_cloud=o3d.geometry.PointCloud(o3d.utility.Vector3dVector(structure)),
             structure_tree=cKDTree(structure),
@@ -120,13 +124,13 @@ class LoopVerifier:
         """match_T_query, fitness and inlier RMSE (of the query's structure points), and the start yaw."""
         c = self.config
         query, match = self._prepared(query), self._prepared(match)
-        source, coarse_source, target = query.cloud, query.coarse, match.cloud
+        source, coarse_source, target, coarse_target = query.cloud, query.coarse, match.cloud, match.coarse
         yaws, _ = self.coarse_yaws(query.structure, match.structure_tree)
         criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-4, relative_rmse=1e-4, max_iteration=c.icp_iterations)
         best = None
         for yaw in yaws[: c.yaw_hypotheses]:
             coarse = reg.registration_icp(
-                coarse_source, target, c.coarse_radius, se2_to_se3(0, 0, yaw), self._estimation, criteria
+                coarse_source, coarse_target, c.coarse_radius, se2_to_se3(0, 0, yaw), self._estimation, criteria
             )
             # The ICP uses every point (the ground pins height, roll and pitch); the score only structure.
             result = reg.registration_icp(
@@ -146,7 +150,7 @@ class LoopVerifier:
         """Largest (metres, degrees) by which ICP restarted from perturbed starts misses ``match_T_query``."""
         c = self.config
         query, match = self._prepared(query), self._prepared(match)
-        source, coarse_source, target = query.cloud, query.coarse, match.cloud
+        source, coarse_source, target, coarse_target = query.cloud, query.coarse, match.cloud, match.coarse
         criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=2 * c.icp_iterations)
         d, turn = c.stability_shift, np.radians(c.stability_yaw_deg)
         # Shifts in the match frame, yaw about the query's own origin.
@@ -155,7 +159,7 @@ class LoopVerifier:
         worst_t = worst_r = 0.0
         for start in starts:
             # The same two passes as register(): wide first so a shifted start can reach the basin.
-            coarse = reg.registration_icp(coarse_source, target, c.coarse_radius, start, self._estimation, criteria)
+            coarse = reg.registration_icp(coarse_source, coarse_target, c.coarse_radius, start, self._estimation, criteria)
             fine = reg.registration_icp(source, target, c.max_correspondence, coarse.transformation, self._estimation, criteria)
             t, r = pose_error(match_T_query, np.array(fine.transformation))
             worst_t, worst_r = max(worst_t, t), max(worst_r, float(np.degrees(r)))
