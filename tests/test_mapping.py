@@ -123,3 +123,19 @@ def test_deskew_moves_each_point_by_its_share_of_the_motion():
     # the point fired at the reference instant stays put; one a full period later moves by the whole motion
     at = deskew_scan(points[:2], np.array([0.05, 0.15]), motion, 0.1, reference=0.05)
     assert np.allclose(at[0], points[0]) and np.allclose(at[1], transform_points(motion, points[1:2])[0])
+
+
+def test_frame_loops_run_with_one_blas_and_one_torch_thread():
+    # Idle OpenBLAS / torch threads spin-wait on the cores KISS-ICP's TBB threads need (slam/threads.py).
+    import torch
+    from threadpoolctl import threadpool_info
+
+    from slam.threads import frame_loop_threads
+
+    before = torch.get_num_threads(), [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
+    assert before[1], "NumPy's BLAS thread pool was not found"
+    with frame_loop_threads():
+        assert torch.get_num_threads() == 1
+        assert all(pool["num_threads"] == 1 for pool in threadpool_info() if pool["user_api"] == "blas")
+    after = torch.get_num_threads(), [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
+    assert after == before
