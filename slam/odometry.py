@@ -59,8 +59,8 @@ def deskew_scan(points: np.ndarray, times: np.ndarray, motion: np.ndarray, secon
     if angle <= 1e-12:
         return points + fraction[:, None] * motion[:3, 3]
     # Every point turns about the same axis: in axes whose z is that axis the turn is a 2D rotation of x, y.
-    # Coordinates as contiguous rows (3, N) rather than strided columns: 120k points in 6 ms, against 15.5 ms
-    # for Rodrigues' formula with np.cross and 12 ms for the same turn on (N, 3) columns.
+    # Coordinates as contiguous rows (3, N) rather than strided columns: 124k points in 4 ms, against 15.5 ms
+    # for Rodrigues' formula with np.cross and 10 ms for the same turn on (N, 3) columns (one BLAS thread).
     z = rotvec / angle
     x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
     x /= np.linalg.norm(x)
