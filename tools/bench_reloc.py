@@ -38,6 +38,7 @@ from slam.relocalization.pipeline import (
     map_consistent_ground_truth,
     submap_source,
 )
+from slam.relocalization.tracking import voxelized_scan
 from slam.sim.simulate import simulate_drive
 from slam.types import pose_error, transform_points
 
@@ -88,9 +89,7 @@ def session_inputs(log, config: PipelineConfig, fingerprinter, needed: set[int])
         odometry.register_frame(frame)
         stamps[i] = frame.stamp
         if i in needed:
-            # Open3D's voxel centroids, as the relocalizer's own MapRegistration.prepare_scan makes them.
-            cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(odometry.last_scan)).voxel_down_sample(config.reloc.icp_voxel)
-            scan = np.asarray(cloud.points, dtype=np.float32)
+            scan = np.asarray(voxelized_scan(odometry.last_scan, config.reloc.icp_voxel).points, dtype=np.float32)
             frames[i] = (scan, fingerprinter(frame), odometry.last_delta if i else np.eye(4))
     return frames, stamps
 

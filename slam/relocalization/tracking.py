@@ -31,6 +31,12 @@ class Registration:
     rmse: float  # inlier RMSE, metres
 
 
+def voxelized_scan(points: np.ndarray, voxel: float) -> o3d.geometry.PointCloud:
+    """A scan as ICP against the map takes it: Open3D's voxel centroids."""
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    return cloud.voxel_down_sample(voxel)
+
+
 class MapRegistration:
     """ICP of scans against the prior map.
 
@@ -87,8 +93,7 @@ class MapRegistration:
         return self._submaps[i]
 
     def prepare_scan(self, points: np.ndarray) -> o3d.geometry.PointCloud:
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-        return cloud.voxel_down_sample(self.config.icp_voxel)
+        return voxelized_scan(points, self.config.icp_voxel)
 
     def register(self, scan: o3d.geometry.PointCloud, initial: np.ndarray, distances: tuple[float, ...]) -> Registration:
         """Point-to-plane ICP from ``initial`` with shrinking correspondence distances (the last one scores)."""
