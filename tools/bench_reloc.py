@@ -123,6 +123,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--routes", nargs="+", default=["kitti00", "kitti02", "kitti05", "kitti06", "kitti08"])
     parser.add_argument("--sim-frames", default="::2", help="frames of each route to simulate (A:B:STEP)")
+    parser.add_argument(
+        "--query-frames", default=None,
+        help="frames of the relocalized session (default: --sim-frames; ::1 is the sensor rate, ~2.6 MB per HDL-64 frame on disk)",
+    )  # fmt: skip
     parser.add_argument("--starts", type=int, default=50)
     parser.add_argument("--frames", type=int, default=60, help="frames per start")
     parser.add_argument("--sensor", default="hdl64")
@@ -139,7 +143,7 @@ def main() -> None:
     curves, rows = {}, []
     for route in args.routes:
         map_log = simulated(args.cache, route, 0, args.sensor, args.sim_frames)
-        query_log = simulated(args.cache, route, args.session, args.sensor, args.sim_frames)
+        query_log = simulated(args.cache, route, args.session, args.sensor, args.query_frames or args.sim_frames)
         if args.mapping == "pipeline":
             map_dir = args.cache / f"map_{map_log.name}"
             if not map_dir.exists():
@@ -171,7 +175,7 @@ def main() -> None:
             fine = np.mean([r["fine"] for r in done]) if done else float("nan")
             mcl_ms = 1000 * np.mean(np.concatenate([r["mcl"] for r in runs]))
             row = {
-                "route": route, "frames": f"{len(log)} ({args.sim_frames}, {args.sensor})", "starts": len(runs),
+                "route": route, "frames": f"{len(log)} ({args.query_frames or args.sim_frames}, {args.sensor})", "starts": len(runs),
                 "top-k": k, "converged": f"{len(done)}/{len(runs)}", "success within 20 m": f"{100 * success20:.0f} %",
                 "convergence median / p95 (m)": f"{np.median(distances):.1f} / {np.percentile(distances, 95):.1f}",
                 "median / p95 (s)": f"{np.median(seconds):.1f} / {np.percentile(seconds, 95):.1f}",

@@ -1,6 +1,12 @@
 #!/usr/bin/env bash
-# Open3D's wheel links against libusb-1.0; Debian/Ubuntu images often lack it.
 set -euo pipefail
+# The install's peak disk use is ~8.3 GB (PyTorch's Linux wheel brings ~4 GB of CUDA libraries); a full
+# disk otherwise surfaces as pip's bare "No space left on device" halfway through.
+free_kb=$(df -Pk . | awk 'NR==2 {print $4}')
+if [ "$free_kb" -lt $((9 * 1024 * 1024)) ]; then
+  echo "warning: $((free_kb / 1024 / 1024)) GB free on this disk; the install needs about 9 GB (PyTorch with its CUDA libraries)" >&2
+fi
+# Open3D's wheel links against libusb-1.0; Debian/Ubuntu images often lack it.
 if ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then
   exit 0
 fi
