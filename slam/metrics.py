@@ -9,7 +9,7 @@ import open3d as o3d
 from kiss_icp.metrics import sequence_error
 from scipy.spatial.transform import Rotation
 
-from slam.types import inv
+from slam.types import heading_error, inv
 
 
 @dataclass(frozen=True)
@@ -102,3 +102,10 @@ def kitti_drift(gt: np.ndarray, est: np.ndarray) -> Drift | None:
 
 def _angles_deg(rotations: np.ndarray) -> np.ndarray:
     return np.degrees(np.linalg.norm(Rotation.from_matrix(rotations).as_rotvec(), axis=1))
+
+
+def tracking_errors(truth: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position error (m) and heading error (deg) per pose, as the paper's tracking accuracy counts them."""
+    position = np.linalg.norm(truth[:, :3, 3] - poses[:, :3, 3], axis=1)
+    heading = np.degrees([heading_error(g, p) for g, p in zip(truth, poses)]).reshape(-1)
+    return position, heading

@@ -10,8 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
+from slam.metrics import tracking_errors
 from slam.report import plot_error_histograms, plot_status_timeline, plot_trajectories, write_report
-from slam.types import inv, pose_error
+from slam.types import inv
 
 STATUS_LEVELS = ["searching", "lost", "converged", "tracking"]
 
@@ -63,8 +64,7 @@ def reloc_errors(result) -> tuple[np.ndarray, np.ndarray] | None:
     """Position (m) and heading (deg) error per frame against the map-frame ground truth, if known."""
     if result.gt_poses is None:
         return None
-    errors = np.array([pose_error(g, p) for g, p in zip(result.gt_poses, result.poses)])
-    return errors[:, 0], np.degrees(errors[:, 1])
+    return tracking_errors(result.gt_poses, result.poses)
 
 
 def reloc_figures(folder: Path, result, prefix: str = "") -> list:
@@ -86,11 +86,11 @@ def reloc_row(result) -> dict:
         row["converged after (m)"] = round(s["distance_to_convergence_m"], 1)
     row["tracking share"] = f"{100 * s['tracking_share']:.0f} %"
     if "tracking_median_error_m" in s:
-        row["median error (m / deg)"] = f"{s['tracking_median_error_m']:.3f} / {s['tracking_median_error_deg']:.2f}"
+        row["median error (m / heading deg)"] = f"{s['tracking_median_error_m']:.3f} / {s['tracking_median_heading_error_deg']:.2f}"
         row["< 0.1 m & 0.2 deg"] = f"{100 * s['tracking_share_below_0.1m_0.2deg']:.0f} %"
     if "map_consistent_median_error_m" in s:  # truth through the nearest map keyframe: the map's own drift removed
-        row["median error vs map (m / deg)"] = (
-            f"{s['map_consistent_median_error_m']:.3f} / {s['map_consistent_median_error_deg']:.2f}"
+        row["median error vs map (m / heading deg)"] = (
+            f"{s['map_consistent_median_error_m']:.3f} / {s['map_consistent_median_heading_error_deg']:.2f}"
         )
         row["vs map < 0.1 m & 0.2 deg"] = f"{100 * s['map_consistent_share_below_0.1m_0.2deg']:.0f} %"
     row["MCL ms/frame"] = round(s["mcl_ms_per_frame"], 2) if np.isfinite(s["mcl_ms_per_frame"]) else "-"

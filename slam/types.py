@@ -116,6 +116,13 @@ def rotation_angle(R: np.ndarray) -> float:
     return float(np.linalg.norm(Rotation.from_matrix(R).as_rotvec()))
 
 
+def heading_error(A: np.ndarray, B: np.ndarray) -> float:
+    """Difference of the headings (yaw about the world z) of two poses, radians, in [0, pi]: the paper's heading
+    error (Sec. IV-D), which leaves out pitch and roll."""
+    difference = yaw_of(B) - yaw_of(A)
+    return float(abs(np.arctan2(np.sin(difference), np.cos(difference))))
+
+
 def pose_error(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
     """Translation (m) and rotation (rad) of inv(A) @ B."""
     D = inv(A) @ B

@@ -5,7 +5,7 @@ import pytest
 from kiss_icp.metrics import absolute_trajectory_error as kiss_ate
 from scipy.spatial.transform import Rotation
 
-from slam.metrics import absolute_trajectory_error, kitti_drift, relative_pose_error, trajectory_length
+from slam.metrics import absolute_trajectory_error, kitti_drift, relative_pose_error, tracking_errors, trajectory_length
 from slam.types import se3
 
 
@@ -101,3 +101,17 @@ def test_short_trajectory_has_no_drift_and_length():
 def test_shape_mismatch():
     with pytest.raises(ValueError, match="same length"):
         absolute_trajectory_error(np.tile(np.eye(4), (5, 1, 1)), np.tile(np.eye(4), (4, 1, 1)))
+
+
+def test_tracking_errors_count_heading_not_pitch_and_roll():
+    """The paper's tracking accuracy counts heading (yaw) error: a pitch/roll tilt of the estimate is not one."""
+    truth = _curvy_path(4)
+    tilted = truth.copy()
+    tilted[0, :3, :3] = truth[0, :3, :3] @ Rotation.from_euler("xy", [0.5, -0.4], degrees=True).as_matrix()
+    tilted[1, :3, :3] = truth[1, :3, :3] @ Rotation.from_euler("z", 0.3, degrees=True).as_matrix()
+    tilted[2, :3, :3] = truth[2, :3, :3] @ Rotation.from_euler("z", 359.9, degrees=True).as_matrix()  # wraps to -0.1
+    tilted[3, :3, 3] += [0.03, -0.04, 0.0]
+    position, heading = tracking_errors(truth, tilted)
+    np.testing.assert_allclose(position, [0.0, 0.0, 0.0, 0.05], atol=1e-12)
+    np.testing.assert_allclose(heading, [0.0, 0.3, 0.1, 0.0], atol=0.02)  # the tilt leaks ~0.002 deg into yaw
+

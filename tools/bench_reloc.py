@@ -5,8 +5,9 @@ For each sequence: session 0 is simulated and mapped (``locnet-slam map`` when t
 simulated, and the relocalizer starts at ``--starts`` random frames, each run for ``--frames`` frames.
 Odometry deltas and fingerprints of session 1 are computed once and shared by all starts and by the
 top-1 / top-k variants. Prints per sequence and variant: success rate (converged, then within 1 m / 2 deg
-of the truth to the end), distance and time to convergence (median, p95), tracking share (< 0.1 m and
-< 0.2 deg), MCL ms per frame; writes the localization probability vs distance travelled curve (PNG).
+of the truth to the end), distance and time to convergence (median, p95), tracking share (position error
+< 0.1 m and heading error < 0.2 deg, as the paper counts them; also with the full 3-D rotation error, stricter),
+MCL ms per frame; writes the localization probability vs distance travelled curve (PNG).
 
   .venv/bin/python tools/bench_reloc.py --routes kitti06 town --starts 50 --frames 40
 """
@@ -40,7 +41,7 @@ from slam.relocalization.pipeline import (
 )
 from slam.relocalization.tracking import voxelized_scan
 from slam.sim.simulate import simulate_drive
-from slam.types import pose_error, transform_points
+from slam.types import heading_error, pose_error, transform_points
 
 
 def simulated(cache: Path, route: str, session: int, sensor: str, frames: str) -> Path:
@@ -96,15 +97,16 @@ def session_inputs(log, config: PipelineConfig, fingerprinter, needed: set[int])
 
 def run_start(prior, inputs, gt, start, count, config, travelled, stamps):
     relocalizer = Relocalizer(prior.keyframe_poses, prior.fingerprints, prior.map_cloud, config.reloc, submap_source(prior))
-    statuses, errors, mcl = [], [], []
+    statuses, errors, headings, mcl = [], [], [], []
     for i in range(start, start + count):
         points, fingerprint, delta = inputs[i]
         state = relocalizer.step(points, fingerprint, None if i == start else delta)
         statuses.append(state.status)
         errors.append(pose_error(gt[i], state.pose))
+        headings.append(heading_error(gt[i], state.pose))
         if state.mcl_seconds:
             mcl.append(state.mcl_seconds)
-    statuses, errors = np.array(statuses), np.array(errors)
+    statuses, errors, headings = np.array(statuses), np.array(errors), np.degrees(headings)
     converged = np.flatnonzero(statuses == CONVERGED)
     tracked = np.isin(statuses, [CONVERGED, TRACKING])
     result = {"converged": bool(len(converged)), "mcl": mcl}
@@ -115,7 +117,9 @@ def run_start(prior, inputs, gt, start, count, config, travelled, stamps):
         result["distance"] = float(travelled[start + c] - travelled[start])
         result["frames"] = c
         result["seconds"] = float(stamps[start + c] - stamps[start])
-        result["fine"] = float(np.mean((errors[tracked, 0] < 0.1) & (np.degrees(errors[tracked, 1]) < 0.2)))
+        near = errors[tracked, 0] < 0.1
+        result["fine"] = float(np.mean(near & (headings[tracked] < 0.2)))
+        result["fine_rotation"] = float(np.mean(near & (np.degrees(errors[tracked, 1]) < 0.2)))
     return result
 
 
@@ -173,13 +177,15 @@ def main() -> None:
             seconds = np.array([r["seconds"] for r in done]) if done else np.array([np.nan])
             success20 = np.mean([r["converged"] and r["success"] and r["distance"] <= 20.0 for r in runs])
             fine = np.mean([r["fine"] for r in done]) if done else float("nan")
+            fine_rotation = np.mean([r["fine_rotation"] for r in done]) if done else float("nan")
             mcl_ms = 1000 * np.mean(np.concatenate([r["mcl"] for r in runs]))
             row = {
                 "route": route, "frames": f"{len(log)} ({args.query_frames or args.sim_frames}, {args.sensor})", "starts": len(runs),
                 "top-k": k, "converged": f"{len(done)}/{len(runs)}", "success within 20 m": f"{100 * success20:.0f} %",
                 "convergence median / p95 (m)": f"{np.median(distances):.1f} / {np.percentile(distances, 95):.1f}",
                 "median / p95 (s)": f"{np.median(seconds):.1f} / {np.percentile(seconds, 95):.1f}",
-                "tracking < 0.1 m & 0.2 deg": f"{100 * fine:.1f} %",
+                "tracking < 0.1 m & 0.2 deg heading": f"{100 * fine:.1f} %",
+                "... & 0.2 deg 3-D rotation": f"{100 * fine_rotation:.1f} %",
                 "MCL ms/frame": f"{mcl_ms:.2f} ({config.reloc.particles} particles)",
             }  # fmt: skip
             rows.append(row)

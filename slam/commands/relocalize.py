@@ -44,13 +44,13 @@ def summary_table(summary: dict, out: Path) -> Table:
     if "tracking_median_error_m" in summary:
         table.add_row(
             "error vs ground truth (tracked)",
-            f"median {summary['tracking_median_error_m']:.3f} m / {summary['tracking_median_error_deg']:.3f} deg; "
+            f"median {summary['tracking_median_error_m']:.3f} m / {summary['tracking_median_heading_error_deg']:.3f} deg heading; "
             f"{100 * summary['tracking_share_below_0.1m_0.2deg']:.1f} % below 0.1 m & 0.2 deg",
         )
     if "map_consistent_median_error_m" in summary:
         table.add_row(
             "error vs map-consistent truth",
-            f"median {summary['map_consistent_median_error_m']:.3f} m / {summary['map_consistent_median_error_deg']:.3f} deg; "
+            f"median {summary['map_consistent_median_error_m']:.3f} m / {summary['map_consistent_median_heading_error_deg']:.3f} deg heading; "
             f"{100 * summary['map_consistent_share_below_0.1m_0.2deg']:.1f} % below 0.1 m & 0.2 deg",
         )
     if not summary.get("gt"):

@@ -28,6 +28,7 @@ from scipy.spatial import cKDTree
 from slam.config import PipelineConfig, RelocConfig, save_config
 from slam.datasets.base import DriveLog, FrameRange
 from slam.datasets.scans import iter_frames
+from slam.metrics import tracking_errors
 from slam.odometry import Odometry
 from slam.relocalization.mcl import ParticleFilter
 from slam.relocalization.tracking import MapRegistration, PoseTracker
@@ -315,22 +316,20 @@ def summarize(result: RelocResult, max_fingerprint_distance: float) -> dict:
         summary["time_to_convergence_s"] = float(result.stamps[first] - result.stamps[0])
         summary["distance_to_convergence_m"] = float(result.travelled[first])
     if result.gt_poses is not None:
-        errors = np.array([pose_error(g, p) for g, p in zip(result.gt_poses, result.poses)])
         tracked = np.isin(statuses, [CONVERGED, TRACKING])
         summary["gt"] = True
         if tracked.any():
-            t, r = errors[tracked, 0], np.degrees(errors[tracked, 1])
+            t, h = tracking_errors(result.gt_poses[tracked], result.poses[tracked])
             summary["tracking_median_error_m"] = float(np.median(t))
-            summary["tracking_median_error_deg"] = float(np.median(r))
-            summary["tracking_share_below_0.1m_0.2deg"] = float(np.mean((t < 0.1) & (r < 0.2)))
-            summary["tracking_share_below_1m_2deg"] = float(np.mean((t < 1.0) & (r < 2.0)))
+            summary["tracking_median_heading_error_deg"] = float(np.median(h))
+            summary["tracking_share_below_0.1m_0.2deg"] = float(np.mean((t < 0.1) & (h < 0.2)))
+            summary["tracking_share_below_1m_2deg"] = float(np.mean((t < 1.0) & (h < 2.0)))
     if result.map_consistent_gt_poses is not None and np.isin(statuses, [CONVERGED, TRACKING]).any():
         tracked = np.isin(statuses, [CONVERGED, TRACKING])
-        errors = np.array([pose_error(g, p) for g, p in zip(result.map_consistent_gt_poses[tracked], result.poses[tracked])])
-        t, r = errors[:, 0], np.degrees(errors[:, 1])
+        t, h = tracking_errors(result.map_consistent_gt_poses[tracked], result.poses[tracked])
         summary["map_consistent_median_error_m"] = float(np.median(t))
-        summary["map_consistent_median_error_deg"] = float(np.median(r))
-        summary["map_consistent_share_below_0.1m_0.2deg"] = float(np.mean((t < 0.1) & (r < 0.2)))
+        summary["map_consistent_median_heading_error_deg"] = float(np.median(h))
+        summary["map_consistent_share_below_0.1m_0.2deg"] = float(np.mean((t < 0.1) & (h < 0.2)))
     return summary
 
 
