@@ -145,7 +145,12 @@ class RelocConfig(_Section):
     fingerprint_gate_factor: float = Field(
         2.0, description="plausible match distance: this times the 95th percentile of the map's neighbour distances"
     )
-    converged_spread: float = Field(2.0, description="converged when the weighted position spread is below this (m)")
+    mode_radius: float = Field(
+        8.0, description="the estimate is the dominant mode of the particles: those within this of the heaviest "
+        "cell of a grid of this size (m); a few per cent of the weight elsewhere no longer hide a converged mode"
+    )
+    converged_weight: float = Field(0.8, description="convergence needs the mode to hold this share of the weight")
+    converged_spread: float = Field(2.0, description="converged when the mode's weighted position spread is below this (m)")
     converged_yaw_spread_deg: float = Field(10.0, description="... and the circular yaw spread below this (deg)")
     min_frames: int = Field(5, description="frames before convergence may be declared")
     heading_search: bool = Field(
@@ -162,7 +167,12 @@ class RelocConfig(_Section):
     heading_hypotheses: int = Field(3, description="best coarse yaws refined by ICP; passing ones must agree")
     heading_samples: int = Field(2000, description="scan structure points scored per coarse yaw")
     heading_radius: float = Field(2.0, description="a scored point counts when a map point is within this (m)")
-    heading_min_fitness: float = Field(0.6, description="ICP fitness the heading search needs (stricter than tracking)")
+    heading_min_fitness: float = Field(
+        0.3, description="share of the scan's structure points (walls, poles) the heading search's answer must fit"
+    )
+    heading_margin: float = Field(
+        1.5, description="... and it must fit this many times the structure share of any other answer it found"
+    )
     icp_voxel: float = Field(0.5, description="voxel size of the scan and of the local map target in ICP against the map (m)")
     icp_max_correspondence: float = 1.0
     icp_max_rmse: float = Field(0.4, description="ICP inlier RMSE gate (m)")

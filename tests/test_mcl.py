@@ -98,7 +98,7 @@ def test_no_observations_never_converge():
     pf = ParticleFilter(RelocConfig(particles=1000), KEYFRAMES)
     for _ in range(30):
         estimate = pf.step((1.0, 0.0, 0.0), None)
-    assert not pf.converged and estimate.spread > 50.0
+    assert not pf.converged and estimate.weight < 0.05  # no mode stands out of particles spread over the map
 
 
 def test_low_variance_resampling_properties():
@@ -131,3 +131,22 @@ def test_spread_criterion_needs_min_frames_of_tight_particles():
     pf.particles[:, 2] = pf.rng.uniform(-np.pi, np.pi, 400)  # tight in position, heading unknown
     pf.step(None, None)
     assert not pf.converged
+
+
+def test_estimate_is_the_dominant_mode_not_the_mean_of_all_particles():
+    """95 % of the weight tight at one place, 5 % at another 300 m away: the overall mean lies between them
+    and the overall spread is ~65 m, yet the filter has found the place."""
+    config = RelocConfig(particles=1000, min_frames=2)
+    pf = ParticleFilter(config, KEYFRAMES, seed=0)
+    pf.particles[:950, :2] = pf.rng.normal([100.0, 0.0], 0.5, (950, 2))
+    pf.particles[950:, :2] = pf.rng.normal([400.0, 0.0], 0.5, (50, 2))
+    pf.particles[:, 2] = pf.rng.normal(0.0, 0.02, 1000)
+    for _ in range(2):
+        estimate = pf.step(None, None)
+    assert estimate.weight == pytest.approx(0.95) and abs(estimate.x - 100.0) < 0.2 and estimate.spread < 1.0
+    assert pf.converged
+    # An even split is no mode: not converged, whatever the spread within each half.
+    pf.particles[500:, :2] = pf.rng.normal([400.0, 0.0], 0.5, (500, 2))
+    for _ in range(2):
+        estimate = pf.step(None, None)
+    assert estimate.weight == pytest.approx(0.5) and not pf.converged

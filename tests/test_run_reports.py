@@ -32,7 +32,7 @@ def _reloc_result():
     poses = gt.copy()
     poses[:5, 0, 3] += 8.0  # wrong while searching
     statuses = ["searching"] * 5 + ["converged"] + ["tracking"] * 24
-    result = RelocResult(None, np.arange(30), statuses, poses, np.arange(30) * 0.1, np.full(30, 1.0),
+    result = RelocResult(None, np.arange(30), statuses, poses, np.arange(30) * 0.1, np.full(30, 1.0), np.full(30, 0.9),
                          np.full(30, 0.7), np.full(5, 1e-3), np.arange(30) * 4.2, gt)  # fmt: skip
     result.summary = summarize(result, 3.0)
     return result

@@ -15,6 +15,8 @@ MCL ms per frame; writes the localization probability vs distance travelled curv
 from __future__ import annotations
 
 import argparse
+import hashlib
+import itertools
 import subprocess
 import sys
 import time
@@ -24,7 +26,7 @@ import numpy as np
 import open3d as o3d
 
 from locnet.inference import DEFAULT_WEIGHTS, load_fingerprinter
-from slam.config import PipelineConfig
+from slam.config import PipelineConfig, RelocConfig
 from slam.datasets import open_drive_log
 from slam.datasets.base import FrameRange
 from slam.map_io import PriorMap, load_prior_map
@@ -74,6 +76,27 @@ def _every(poses: np.ndarray, distance: float) -> np.ndarray:
         if last is None or np.linalg.norm(p - last) >= distance:
             keep[i], last = True, p
     return keep
+
+
+def cached_session_inputs(cache: Path, name: str, log, config: PipelineConfig, fingerprinter, needed: set[int]) -> tuple[dict, np.ndarray]:
+    """``session_inputs`` kept on disk next to the logs, so that comparing configurations on the same starts
+    does not redo a session's odometry (minutes); keyed by everything they depend on."""
+    depends = (str(log.path), sorted(needed), config.odometry.model_dump_json(), config.data.model_dump_json(),
+               config.reloc.icp_voxel, fingerprinter.weights_sha256)  # fmt: skip
+    key = hashlib.sha256(repr(depends).encode()).hexdigest()[:16]
+    path = cache / f"inputs_{name}_{key}.npz"
+    if path.is_file():
+        with np.load(path) as data:
+            frames = {int(i): (data[f"scan_{i}"], data[f"fingerprint_{i}"], data[f"delta_{i}"]) for i in data["frames"]}
+            return frames, data["stamps"]
+    frames, stamps = session_inputs(log, config, fingerprinter, needed)
+    arrays = {"frames": np.array(sorted(frames)), "stamps": stamps}
+    for i, (scan, fingerprint, delta) in frames.items():
+        arrays |= {f"scan_{i}": scan, f"fingerprint_{i}": fingerprint, f"delta_{i}": delta}
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(path)
+    return frames, stamps
 
 
 def session_inputs(log, config: PipelineConfig, fingerprinter, needed: set[int]) -> tuple[dict, np.ndarray]:
@@ -135,13 +158,19 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=60, help="frames per start")
     parser.add_argument("--sensor", default="hdl64")
     parser.add_argument("--session", type=int, default=1)
-    parser.add_argument("--top-k", nargs="+", type=int, default=[1, 3])
+    parser.add_argument("--top-k", nargs="+", type=int, default=[1])
     parser.add_argument("--mapping", choices=["pipeline", "ground-truth"], default="pipeline")
     parser.add_argument("--cache", type=Path, default=Path("tools/output/bench_logs/reloc"))
     parser.add_argument("--plot", type=Path, default=Path("tools/output/bench_reloc.png"))
     parser.add_argument("--markdown", type=Path, default=Path("tools/output/bench_reloc.md"))
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--variant", action="append", default=[], metavar="LABEL:KEY=VALUE,...",
+        help="also run with these reloc settings on the same starts, e.g. 'wide:heading_spread=12,min_frames=3' "
+        "(repeatable; the defaults always run as 'default')",
+    )  # fmt: skip
     args = parser.parse_args()
+    variants = {"default": {}} | dict(parse_variant(v) for v in args.variant)
     config = PipelineConfig().finalize()
     args.cache.mkdir(parents=True, exist_ok=True)
     curves, rows = {}, []
@@ -166,12 +195,12 @@ def main() -> None:
         started = time.perf_counter()
         starts = np.random.default_rng(args.seed).integers(0, max(len(log) - args.frames, 1), args.starts)
         count = min(args.frames, len(log))
-        inputs, stamps = session_inputs(log, config, fingerprinter, {int(s) + k for s in starts for k in range(count)})
+        inputs, stamps = cached_session_inputs(args.cache, query_log.name, log, config, fingerprinter, {int(s) + k for s in starts for k in range(count)})
         travelled = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1))]
         print(f"{route}: {len(log)} frames, {len(prior)} keyframes, inputs {time.perf_counter() - started:.0f} s", flush=True)
-        for k in args.top_k:
-            config.reloc.top_k = k
-            runs = [run_start(prior, inputs, reference, int(s), count, config, travelled, stamps) for s in starts]
+        for (label, settings), k in itertools.product(variants.items(), args.top_k):
+            variant = config.model_copy(update={"reloc": config.reloc.model_copy(update=settings | {"top_k": k})})
+            runs = [run_start(prior, inputs, reference, int(s), count, variant, travelled, stamps) for s in starts]
             done = [r for r in runs if r["converged"]]
             distances = np.array([r["distance"] for r in done]) if done else np.array([np.nan])
             seconds = np.array([r["seconds"] for r in done]) if done else np.array([np.nan])
@@ -181,7 +210,7 @@ def main() -> None:
             mcl_ms = 1000 * np.mean(np.concatenate([r["mcl"] for r in runs]))
             row = {
                 "route": route, "frames": f"{len(log)} ({args.query_frames or args.sim_frames}, {args.sensor})", "starts": len(runs),
-                "top-k": k, "converged": f"{len(done)}/{len(runs)}", "success within 20 m": f"{100 * success20:.0f} %",
+                "variant": label, "top-k": k, "converged": f"{len(done)}/{len(runs)}", "success within 20 m": f"{100 * success20:.0f} %",
                 "convergence median / p95 (m)": f"{np.median(distances):.1f} / {np.percentile(distances, 95):.1f}",
                 "median / p95 (s)": f"{np.median(seconds):.1f} / {np.percentile(seconds, 95):.1f}",
                 "tracking < 0.1 m & 0.2 deg heading": f"{100 * fine:.1f} %",
@@ -190,9 +219,19 @@ def main() -> None:
             }  # fmt: skip
             rows.append(row)
             print("  " + ", ".join(f"{key}: {value}" for key, value in row.items()))
-            curves[f"{route} top-{k}"] = [r["distance"] if r["converged"] and r["success"] else np.inf for r in runs]
+            curves[f"{route} top-{k}" + ("" if label == "default" else f" {label}")] = [r["distance"] if r["converged"] and r["success"] else np.inf for r in runs]
         write_markdown(args, rows)  # after every route: an interrupted run keeps what it measured
         plot_curves(curves, args.plot)
+
+
+def parse_variant(text: str) -> tuple[str, dict]:
+    """'label:key=value,key=value' -> (label, {key: value}) with the values validated as RelocConfig fields."""
+    label, _, assignments = text.partition(":")
+    settings = dict(item.split("=", 1) for item in assignments.split(",") if item)
+    unknown = set(settings) - set(RelocConfig.model_fields)
+    if not label or unknown:
+        raise SystemExit(f"--variant {text!r}: expected LABEL:KEY=VALUE,... with RelocConfig keys (unknown: {sorted(unknown)})")
+    return label, RelocConfig(**settings).model_dump(include=set(settings))
 
 
 def write_markdown(args, rows: list[dict]) -> None:

@@ -19,13 +19,14 @@ from slam.config import RelocConfig
 
 @dataclass(frozen=True)
 class Estimate:
-    """Weighted mean particle and the spread used by the convergence criterion."""
+    """The dominant mode of the particles: its weighted mean, spread and weight (convergence criterion)."""
 
     x: float
     y: float
     yaw: float
-    spread: float  # weighted position std, sqrt(var x + var y), metres
-    yaw_spread: float  # circular std of yaw, radians
+    spread: float  # weighted position std within the mode, sqrt(var x + var y), metres
+    yaw_spread: float  # circular std of yaw within the mode, radians
+    weight: float  # the mode's share of the total weight
 
 
 def low_variance_resample(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -160,37 +161,55 @@ class ParticleFilter:
                 self.spread_globally()
         estimate = self.estimate()
         self.frames_below_spread = self.frames_below_spread + 1 if self._tight(estimate) else 0
-        position_tight = estimate.spread < self.config.heading_spread
+        position_tight = estimate.weight >= self.config.converged_weight and estimate.spread < self.config.heading_spread
         self.frames_position_tight = self.frames_position_tight + 1 if position_tight else 0
         return estimate
 
     # --- estimate and convergence ---------------------------------------------------------------
 
     def estimate(self) -> Estimate:
-        w = self.weights
-        mean_xy = w @ self.particles[:, :2]
-        var = w @ (self.particles[:, :2] - mean_xy) ** 2
-        mean_cos, mean_sin = w @ np.cos(self.particles[:, 2]), w @ np.sin(self.particles[:, 2])
+        """Mean and spread of the dominant mode, not of all particles: while a few per cent of the weight
+        sit on another place (particles injected at a wrong match, a surviving alias), the overall mean lies
+        between the places and the overall spread stays at hundreds of metres although the truth holds most
+        of the weight. The mode: the particles within ``mode_radius`` of the heaviest cell of a grid of that
+        size."""
+        radius = self.config.mode_radius
+        cells = np.floor(self.particles[:, :2] / radius).astype(np.int64)
+        keys, cell_of = np.unique(cells[:, 0] * (1 << 32) + cells[:, 1], return_inverse=True)
+        heaviest = np.argmax(np.bincount(cell_of, weights=self.weights, minlength=len(keys)))
+        in_cell = cell_of == heaviest
+        centre = self.weights[in_cell] @ self.particles[in_cell, :2] / np.sum(self.weights[in_cell])
+        members = np.sum((self.particles[:, :2] - centre) ** 2, axis=1) < radius**2
+        w = self.weights[members] / np.sum(self.weights[members])
+        particles = self.particles[members]
+        mean_xy = w @ particles[:, :2]
+        var = w @ (particles[:, :2] - mean_xy) ** 2
+        mean_cos, mean_sin = w @ np.cos(particles[:, 2]), w @ np.sin(particles[:, 2])
         resultant = min(np.hypot(mean_cos, mean_sin), 1.0)
         yaw_spread = float(np.sqrt(-2.0 * np.log(max(resultant, 1e-12))))
         return Estimate(
-            float(mean_xy[0]), float(mean_xy[1]), float(np.arctan2(mean_sin, mean_cos)), float(np.sqrt(var.sum())), yaw_spread
-        )
+            float(mean_xy[0]), float(mean_xy[1]), float(np.arctan2(mean_sin, mean_cos)), float(np.sqrt(var.sum())),
+            yaw_spread, float(np.sum(self.weights[members])),
+        )  # fmt: skip
 
     def _tight(self, estimate: Estimate) -> bool:
-        return estimate.spread < self.config.converged_spread and estimate.yaw_spread < np.radians(
-            self.config.converged_yaw_spread_deg
+        return (
+            estimate.weight >= self.config.converged_weight
+            and estimate.spread < self.config.converged_spread
+            and estimate.yaw_spread < np.radians(self.config.converged_yaw_spread_deg)
         )
 
     @property
     def converged(self) -> bool:
-        """Spread criterion: weighted position std below ``converged_spread`` and circular yaw std below
-        ``converged_yaw_spread_deg``, both for ``min_frames`` consecutive frames."""
+        """Spread criterion: the dominant mode holds ``converged_weight`` of the weight, its position std is
+        below ``converged_spread`` and its circular yaw std below ``converged_yaw_spread_deg``, all for
+        ``min_frames`` consecutive frames."""
         return self.frames_below_spread >= self.config.min_frames
 
     @property
     def position_converged(self) -> bool:
-        """The position spread below ``heading_spread`` for ``heading_min_frames`` frames, whatever the yaw:
+        """The mode's weight above ``converged_weight`` and its position spread below ``heading_spread`` for
+        ``heading_min_frames`` frames, whatever the yaw:
         range-only observations pin the place within a few frames, the heading only after enough travel."""
         return self.frames_position_tight >= self.config.heading_min_frames
 

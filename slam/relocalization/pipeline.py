@@ -4,7 +4,7 @@
 the log, runs odometry and the fingerprinter, and writes the results.
 
 Status per frame:
-  searching  MCL has not converged (or ICP refused its pose); the pose is the weighted mean particle
+  searching  MCL has not converged (or ICP refused its pose); the pose is the mean of the particles' dominant mode
   converged  the frame MCL converged and ICP against the map accepted the refined pose
   tracking   odometry prediction corrected by ICP against the local map
   lost       tracking failed ``failures_to_lost`` frames in a row; MCL spreads globally again
@@ -38,7 +38,7 @@ from slam.types import DataError, Frame, inv, pose_error, se2_to_se3, transform_
 from slam.viz import Visualizer
 
 SEARCHING, CONVERGED, TRACKING, LOST = "searching", "converged", "tracking", "lost"
-STATUS_FIELDS = ["frame", "stamp", "status", "particle_spread", "fingerprint_distance", "x", "y", "yaw"]
+STATUS_FIELDS = ["frame", "stamp", "status", "particle_spread", "fingerprint_distance", "x", "y", "yaw", "mode_weight"]
 
 
 class Fingerprinter(Protocol):
@@ -51,9 +51,10 @@ class Fingerprinter(Protocol):
 class FrameState:
     status: str
     pose: np.ndarray  # best estimate, world_T_sensor in the map frame
-    particle_spread: float  # metres (nan while tracking: the particles are not used)
+    particle_spread: float  # of the particles' dominant mode, metres (nan while tracking: the particles are not used)
     fingerprint_distance: float  # to the nearest map fingerprint
     mcl_seconds: float  # time of the MCL update this frame (0 while tracking)
+    mode_weight: float = np.nan  # the dominant mode's share of the particle weight (nan while tracking)
 
 
 def plausible_fingerprint_distance(fingerprints: np.ndarray, config: RelocConfig) -> float:
@@ -120,8 +121,8 @@ class Relocalizer:
         refined = self._converge(points, estimate, pose)
         if refined is not None:
             self.tracker = PoseTracker(self.registration, self.config, refined)
-            return FrameState(CONVERGED, refined, estimate.spread, distance, seconds)
-        return FrameState(SEARCHING, pose, estimate.spread, distance, seconds)
+            return FrameState(CONVERGED, refined, estimate.spread, distance, seconds, estimate.weight)
+        return FrameState(SEARCHING, pose, estimate.spread, distance, seconds, estimate.weight)
 
     def _converge(self, points: np.ndarray, estimate, pose: np.ndarray) -> np.ndarray | None:
         """The 6-DoF pose once MCL has converged and ICP against the map confirms it (None: not yet).
@@ -282,6 +283,7 @@ class RelocResult:
     poses: np.ndarray  # (N, 4, 4) map frame
     stamps: np.ndarray
     particle_spread: np.ndarray
+    mode_weight: np.ndarray
     fingerprint_distance: np.ndarray
     mcl_seconds: np.ndarray  # per searching frame
     travelled: np.ndarray  # odometry distance from the first frame, metres
@@ -410,6 +412,7 @@ class RelocalizationPipeline:
             poses=np.stack([s.pose for s in states]),
             stamps=np.array(stamps, dtype=float),
             particle_spread=np.array([s.particle_spread for s in states]),
+            mode_weight=np.array([s.mode_weight for s in states]),
             fingerprint_distance=np.array([s.fingerprint_distance for s in states]),
             mcl_seconds=np.array([s.mcl_seconds for s in states if s.status == SEARCHING]),
             travelled=np.array(travelled),
@@ -433,6 +436,7 @@ class RelocalizationPipeline:
         if state.status == SEARCHING:
             viz.log_particles(relocalizer.filter.particles, relocalizer.filter.weights)
             viz.log_scalar("reloc/particle_spread", state.particle_spread)
+            viz.log_scalar("reloc/mode_weight", state.mode_weight)
         if i % max(self.config.viz.scan_every, 1) == 0:
             viz.log_scan(transform_points(state.pose, frame.points), frame.ring)
         if gt is not None:
@@ -456,7 +460,7 @@ class RelocalizationPipeline:
                     writer.writerow(
                         [result.frames[i], f"{result.stamps[i]:.6f}", status, f"{result.particle_spread[i]:.3f}",
                          f"{result.fingerprint_distance[i]:.4f}", f"{pose[0, 3]:.3f}", f"{pose[1, 3]:.3f}",
-                         f"{yaw_of(pose):.5f}"]
+                         f"{yaw_of(pose):.5f}", f"{result.mode_weight[i]:.3f}"]
                     )  # fmt: skip
             summary = {"log": str(self.log.path), "map": str(self.prior_map.path), **result.summary}
             (tmp / "summary.json").write_text(json.dumps(summary, indent=2))

@@ -125,8 +125,9 @@ class MapRegistration:
 
     def find_heading(self, points: np.ndarray, pose_at_yaw: Callable[[float], np.ndarray]) -> Registration | None:
         """Global heading at a known position: score ``heading_steps`` yaws by the share of the scan's
-        structure points near map structure, refine the best separate peaks by ICP, and accept only when
-        the passing refinements agree (a symmetric street gives two passing peaks: wait for more travel).
+        structure points near map structure, refine the best separate peaks by ICP, and accept the best
+        refinement only when no other one that ends elsewhere passes ICP's gates with a structure fit within
+        ``heading_margin`` of it (a symmetric street gives two such answers: wait for more travel).
 
         ``pose_at_yaw(yaw)``: the 6-DoF start pose at the converged position with that heading.
         Returns the refined registration, or None when no heading is certain.
@@ -150,18 +151,21 @@ class MapRegistration:
         peaks = np.flatnonzero((scores >= np.roll(scores, 1)) & (scores >= np.roll(scores, -1)))
         peaks = peaks[np.argsort(-scores[peaks])][: c.heading_hypotheses]
         distances = (4.0 * c.icp_max_correspondence, 2.0 * c.icp_max_correspondence, c.icp_max_correspondence)
-        passing = []
+        refinements = []
         for peak in peaks:
             refined = self.register(scan, pose_at_yaw(yaws[peak]), distances)
             score = o3d.pipelines.registration.evaluate_registration(structure, target, c.icp_max_correspondence, refined.pose)
-            if self.accepts(refined) and score.fitness >= c.heading_min_fitness:
-                passing.append((score.fitness, refined))
+            refinements.append((score.fitness, self.accepts(refined), refined))
+        passing = [item for item in refinements if item[1] and item[0] >= c.heading_min_fitness]
         if not passing:
             return None
-        best = max(passing, key=lambda item: item[0])[1]
-        for _, other in passing:
+        best_fitness, _, best = max(passing, key=lambda item: item[0])
+        for fitness, accepted, other in refinements:
             t, r = pose_error(best.pose, other.pose)
-            if t > c.track_max_jump or np.degrees(r) > _AGREEMENT_DEG:
+            if t <= c.track_max_jump and np.degrees(r) <= _AGREEMENT_DEG:
+                continue
+            # Another answer that passes ICP's gates and fits nearly as well (a symmetric street): wait for more travel.
+            if accepted and fitness * c.heading_margin > best_fitness:
                 return None
         return best
 
