@@ -7,9 +7,11 @@ Odometry deltas and fingerprints of session 1 are computed once and shared by al
 top-1 / top-k variants. Prints per sequence and variant: success rate (converged, then within 1 m / 2 deg
 of the truth to the end), distance and time to convergence (median, p95), tracking share (position error
 < 0.1 m and heading error < 0.2 deg, as the paper counts them; also with the full 3-D rotation error, stricter),
-MCL ms per frame; writes the localization probability vs distance travelled curve (PNG).
+MCL ms per frame; writes the localization probability vs distance travelled curve (PNG). ``--variant``
+compares reloc settings on the same starts; each session's inputs are cached on disk next to its log.
 
   .venv/bin/python tools/bench_reloc.py --routes kitti06 town --starts 50 --frames 40
+  .venv/bin/python tools/bench_reloc.py --routes kitti02 --variant "strict:heading_min_fitness=0.6,heading_margin=1"
 """
 
 from __future__ import annotations
@@ -78,7 +80,9 @@ def _every(poses: np.ndarray, distance: float) -> np.ndarray:
     return keep
 
 
-def cached_session_inputs(cache: Path, name: str, log, config: PipelineConfig, fingerprinter, needed: set[int]) -> tuple[dict, np.ndarray]:
+def cached_session_inputs(
+    cache: Path, name: str, log, config: PipelineConfig, fingerprinter, needed: set[int]
+) -> tuple[dict, np.ndarray]:
     """``session_inputs`` kept on disk next to the logs, so that comparing configurations on the same starts
     does not redo a session's odometry (minutes); keyed by everything they depend on."""
     depends = (str(log.path), sorted(needed), config.odometry.model_dump_json(), config.data.model_dump_json(),
@@ -195,7 +199,8 @@ def main() -> None:
         started = time.perf_counter()
         starts = np.random.default_rng(args.seed).integers(0, max(len(log) - args.frames, 1), args.starts)
         count = min(args.frames, len(log))
-        inputs, stamps = cached_session_inputs(args.cache, query_log.name, log, config, fingerprinter, {int(s) + k for s in starts for k in range(count)})
+        needed = {int(s) + k for s in starts for k in range(count)}
+        inputs, stamps = cached_session_inputs(args.cache, query_log.name, log, config, fingerprinter, needed)
         travelled = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1))]
         print(f"{route}: {len(log)} frames, {len(prior)} keyframes, inputs {time.perf_counter() - started:.0f} s", flush=True)
         for (label, settings), k in itertools.product(variants.items(), args.top_k):
