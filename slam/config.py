@@ -168,7 +168,8 @@ class RelocConfig(_Section):
     heading_samples: int = Field(2000, description="scan structure points scored per coarse yaw")
     heading_radius: float = Field(2.0, description="a scored point counts when a map point is within this (m)")
     heading_min_fitness: float = Field(
-        0.3, description="share of the scan's structure points (walls, poles) the heading search's answer must fit"
+        0.45, description="share of the scan's structure points (walls, poles) the heading search's answer must fit (0.3 "
+        "let 3 of 250 starts converge to a wrong place in tools/bench_reloc.py, 0.6 refused true headings in changed scenes)"
     )
     heading_margin: float = Field(
         1.5, description="... and it must fit this many times the structure share of any other answer it found"
