@@ -175,12 +175,13 @@ class ParticleFilter:
         size."""
         radius = self.config.mode_radius
         cells = np.floor(self.particles[:, :2] / radius).astype(np.int64)
-        keys, cell_of = np.unique(cells[:, 0] * (1 << 32) + cells[:, 1], return_inverse=True)
-        heaviest = np.argmax(np.bincount(cell_of, weights=self.weights, minlength=len(keys)))
+        _, cell_of = np.unique(cells[:, 0] * (1 << 32) + cells[:, 1], return_inverse=True)
+        heaviest = np.argmax(np.bincount(cell_of, weights=self.weights))
         in_cell = cell_of == heaviest
         centre = self.weights[in_cell] @ self.particles[in_cell, :2] / np.sum(self.weights[in_cell])
         members = np.sum((self.particles[:, :2] - centre) ** 2, axis=1) < radius**2
-        w = self.weights[members] / np.sum(self.weights[members])
+        mode_weight = float(np.sum(self.weights[members]))
+        w = self.weights[members] / mode_weight
         particles = self.particles[members]
         mean_xy = w @ particles[:, :2]
         var = w @ (particles[:, :2] - mean_xy) ** 2
@@ -189,7 +190,7 @@ class ParticleFilter:
         yaw_spread = float(np.sqrt(-2.0 * np.log(max(resultant, 1e-12))))
         return Estimate(
             float(mean_xy[0]), float(mean_xy[1]), float(np.arctan2(mean_sin, mean_cos)), float(np.sqrt(var.sum())),
-            yaw_spread, float(np.sum(self.weights[members])),
+            yaw_spread, mode_weight,
         )  # fmt: skip
 
     def _tight(self, estimate: Estimate) -> bool:
