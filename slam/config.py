@@ -181,11 +181,16 @@ class RelocConfig(_Section):
     local_map_keyframes: int = Field(
         8, description="ICP target: the submaps of this many nearest keyframes (0: the voxelized global map cloud)"
     )
+    track_voxel: float = Field(1.0, description="tracking ICP takes the scan voxelized this coarse (m; the target stays at icp_voxel)")
+    icp_relative_change: float = Field(
+        1e-4, gt=0, description="an ICP pass against the map ends when fitness and RMSE change less than this (relative)"
+    )
     track_min_fitness: float = Field(0.5, description="tracking ICP fitness below this counts as a failure")
     track_max_jump: float = Field(1.0, description="ICP correction larger than this against odometry is a failure (m)")
     track_fine_correspondence: float | None = Field(
         0.3, description="a passing tracking ICP is refined once more with this correspondence distance (m; None: no)"
     )
+    track_sharpen_iterations: int = Field(5, ge=1, description="... for at most this many ICP iterations (it starts converged)")
     failures_to_lost: int = Field(3, description="consecutive failures before falling back to global MCL")
     max_odometry_step: float = Field(
         5.0, description="an odometry step longer than this per frame is a jump in the log: odometry restarts (m)"

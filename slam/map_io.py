@@ -1,6 +1,6 @@
 """The versioned prior map: a folder written atomically, read back with checks.
 
-Layout (``MAP_FORMAT_VERSION`` 1), every file listed with its sha256 in ``manifest.json``:
+Layout (``MAP_FORMAT_VERSION`` 2), every file listed with its sha256 in ``manifest.json``:
 
 - ``manifest.json``   format version, config, fingerprint method and weights sha256, units "m",
                       frames "world_T_lidar", creation info, file checksums (written last)
@@ -8,7 +8,9 @@ Layout (``MAP_FORMAT_VERSION`` 1), every file listed with its sha256 in ``manife
 - ``keyframes.npz``   ids (K,), poses (K,4,4) optimized world_T_lidar, stamps (K,), frames (K,) input frame indices
 - ``fingerprints.npy``  (K, d) float32, row i belongs to keyframe i
 - ``submaps/points.npy`` (M, 3) float32, every keyframe's local cloud in its own frame, concatenated;
-  ``submaps/offsets.npy`` (K+1,) int64: keyframe i owns rows offsets[i]:offsets[i+1]
+  ``submaps/offsets.npy`` (K+1,) int64: keyframe i owns rows offsets[i]:offsets[i+1];
+  ``submaps/normals.npy`` (M, 3) float16, the unit normal of each point (version 2; version 1 maps have
+  none and are still read: their normals are estimated when needed)
 - ``map.ply``         voxelized global cloud (open3d)
 - ``poses_kitti.txt``, ``poses_tum.txt``  one optimized pose per input frame
 - ``loops.csv``, ``loops_rejected.csv``   verified loop closures (accepted / rejected)
@@ -41,7 +43,8 @@ from slam.config import PipelineConfig, save_config
 from slam.trajectory_io import read_kitti_poses, write_trajectory
 from slam.types import DataError, Keyframe, LoopClosure, inv, transform_points, yaw_of
 
-MAP_FORMAT_VERSION = 1
+MAP_FORMAT_VERSION = 2
+READABLE_FORMAT_VERSIONS = (1, 2)
 MAP_FORMAT_NAME = "locnet-slam-prior-map"
 MANIFEST = "manifest.json"
 LOOP_FIELDS = [
@@ -73,6 +76,7 @@ class PriorMap:
     weights_sha256: str | None
     _submap_points: np.ndarray = field(repr=False, default=None)  # memory-mapped (S, 3) float32
     _submap_offsets: np.ndarray = field(repr=False, default=None)
+    _submap_normals: np.ndarray | None = field(repr=False, default=None)  # memory-mapped (S, 3) float16
 
     def __len__(self) -> int:
         return len(self.keyframe_ids)
@@ -82,6 +86,14 @@ class PriorMap:
         if not 0 <= i < len(self):
             raise IndexError(f"{self.path}: keyframe {i} out of range (map has {len(self)} keyframes)")
         return np.asarray(self._submap_points[self._submap_offsets[i] : self._submap_offsets[i + 1]], dtype=np.float64)
+
+    def submap_normals(self, i: int) -> np.ndarray | None:
+        """The unit normals (n, 3) float64 of ``submap(i)``'s points, or None (a version 1 map has none)."""
+        if self._submap_normals is None:
+            return None
+        self.submap(i)  # the same range check
+        normals = np.asarray(self._submap_normals[self._submap_offsets[i] : self._submap_offsets[i + 1]], dtype=np.float64)
+        return normals / np.linalg.norm(normals, axis=1, keepdims=True)  # float16 rounding
 
     @property
     def frame_poses(self) -> np.ndarray:
@@ -239,6 +251,8 @@ def save_prior_map(
         sizes = [len(kf.submap) for kf in keyframes]
         np.save(tmp / "submaps" / "offsets.npy", np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64))
         np.save(tmp / "submaps" / "points.npy", np.concatenate([kf.submap for kf in keyframes]).astype(np.float32))
+        if all(kf.normals is not None for kf in keyframes):
+            np.save(tmp / "submaps" / "normals.npy", np.concatenate([kf.normals for kf in keyframes]).astype(np.float16))
         ply = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(map_cloud, dtype=np.float64)))
         if not o3d.io.write_point_cloud(str(tmp / "map.ply"), ply):
             raise MapError(f"{tmp / 'map.ply'}: open3d could not write the map cloud")
@@ -318,10 +332,10 @@ def read_manifest(path: Path | str) -> dict:
     if not isinstance(manifest, dict) or manifest.get("format") != MAP_FORMAT_NAME:
         raise MapError(f"{manifest_path}: not a {MAP_FORMAT_NAME} manifest")
     version = manifest.get("format_version")
-    if version != MAP_FORMAT_VERSION:
+    if version not in READABLE_FORMAT_VERSIONS:
         raise MapError(
-            f"{path}: map format version {version!r}; this locnet-slam {__version__} reads version {MAP_FORMAT_VERSION} "
-            "(rebuild the map with `locnet-slam map`)"
+            f"{path}: map format version {version!r}; this locnet-slam {__version__} reads versions "
+            f"{', '.join(map(str, READABLE_FORMAT_VERSIONS))} (rebuild the map with `locnet-slam map`)"
         )
     for key in ("files", "fingerprint", "units", "frames"):
         if key not in manifest:
@@ -363,10 +377,13 @@ def load_prior_map(path: Path | str, expected_weights_sha256: str | None = None,
             weights_sha256=weights,
             _submap_points=np.load(path / "submaps" / "points.npy", mmap_mode="r"),
             _submap_offsets=np.load(path / "submaps" / "offsets.npy"),
+            _submap_normals=np.load(normals, mmap_mode="r") if (normals := path / "submaps" / "normals.npy").is_file() else None,
         )
     except (OSError, KeyError, ValueError) as exc:
         raise MapError(f"{path}: unreadable prior map ({exc})") from None
     k = len(prior.keyframe_ids)
     if prior.keyframe_poses.shape != (k, 4, 4) or len(prior.fingerprints) != k or len(prior._submap_offsets) != k + 1:
         raise MapError(f"{path}: inconsistent prior map (keyframes, fingerprints and submaps disagree in count)")
+    if prior._submap_normals is not None and prior._submap_normals.shape != prior._submap_points.shape:
+        raise MapError(f"{path}: inconsistent prior map (submaps/normals.npy does not match submaps/points.npy)")
     return prior

@@ -183,9 +183,12 @@ class MappingPipeline:
     def _new_keyframe(self, index: int, frame: Frame, pose: np.ndarray) -> Keyframe:
         with self._timed("submaps"):
             submap = self.selector.take_keyframe(pose)
+            # Once per keyframe, into the map: verification and relocalization tracking would otherwise each
+            # estimate them again (~30 ms of CPU per submap), tracking on nearly every frame.
+            normals = self.verifier.normals(submap).astype(np.float16)  # as the map stores them: half the memory
         with self._timed("fingerprints"):
             fingerprint = np.asarray(self.fingerprinter(frame), dtype=np.float32)
-        keyframe = Keyframe(len(self.keyframes), index, frame.stamp, pose.copy(), fingerprint, submap)
+        keyframe = Keyframe(len(self.keyframes), index, frame.stamp, pose.copy(), fingerprint, submap, normals)
         self.keyframes.append(keyframe)
         self.keyframe_travel.append(self.travelled)
         with self._timed("graph"):
@@ -205,7 +208,8 @@ class MappingPipeline:
 
         def prepared_submap(keyframe_id: int) -> PreparedSubmap:  # verify calls it only past the odometry gate
             if keyframe_id not in prepared:
-                prepared[keyframe_id] = self.verifier.prepare(self.keyframes[keyframe_id].submap)
+                owner = self.keyframes[keyframe_id]
+                prepared[keyframe_id] = self.verifier.prepare(owner.submap, owner.normals)
             return prepared[keyframe_id]
 
         for candidate in candidates[: self.config.loops.max_verifications]:

@@ -34,6 +34,27 @@ def horizontal_constraint(cloud: o3d.geometry.PointCloud) -> float:
     return float(np.linalg.eigvalsh(horizontal.T @ horizontal / len(horizontal))[0])
 
 
+class ScanContinuity:
+    """``unmatched(points, pose)``: the share of a scan (voxelized, placed by its odometry pose) farther than
+    ``match_distance`` from the previous scan. ~0.15 normally; most of the scan after a jump in the log that
+    scan matching did not follow (spliced logs, a kidnapped sensor), where KISS-ICP stays put."""
+
+    def __init__(self, config: OdometryConfig):
+        self.config = config
+        self.last: tuple[np.ndarray, cKDTree] | None = None  # the previous scan's pose and kd-tree
+
+    def unmatched(self, points: np.ndarray, pose: np.ndarray) -> float:
+        """0 for the first scan (and an empty one)."""
+        fraction = 0.0
+        if self.last is not None and len(points):
+            last_pose, last_tree = self.last
+            sample = points[:: max(1, len(points) // _MATCH_SAMPLES)]
+            distance, _ = last_tree.query(transform_points(inv(last_pose) @ pose, sample), distance_upper_bound=self.config.match_distance)
+            fraction = float(np.mean(np.isinf(distance)))
+        self.last = (pose, cKDTree(points)) if len(points) else None
+        return fraction
+
+
 class OdometryHealth:
     """``check(index, stamp, scan, pose)`` per tracked frame (``pose``: its odometry pose), ``skipped(index,
     reason)`` per bad one; ``warnings()`` lists each problem once, with consecutive frames merged into ranges."""
@@ -48,7 +69,7 @@ class OdometryHealth:
         self.last_pose: np.ndarray | None = None
         self.last_velocity: np.ndarray | None = None  # m/s, in the previous frame's axes
         self.jumps: list[tuple[int, float, float, float]] = []  # (frame, m/s, m/s^2, deg/s)
-        self.last_tree: cKDTree | None = None  # the previous tracked scan, voxelized
+        self.continuity = ScanContinuity(config)
         self.unmatched: list[tuple[int, float]] = []  # (frame, fraction of its scan away from the previous one)
 
     def check(self, index: int, stamp: float, scan: np.ndarray, pose: np.ndarray) -> None:
@@ -65,15 +86,10 @@ class OdometryHealth:
                     )
                 self.intervals.append(interval)
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(scan)).voxel_down_sample(self.voxel)
-        points = np.asarray(cloud.points)
-        if self.last_tree is not None and len(points):
-            sample = points[:: max(1, len(points) // _MATCH_SAMPLES)]
-            distance, _ = self.last_tree.query(transform_points(inv(self.last_pose) @ pose, sample),
-                                               distance_upper_bound=self.config.match_distance)  # fmt: skip
-            unmatched = float(np.mean(np.isinf(distance)))
-            if unmatched > self.config.max_unmatched_fraction:
-                self.unmatched.append((index, unmatched))
-        self.last, self.last_pose, self.last_tree = (index, stamp), pose, cKDTree(points) if len(points) else None
+        unmatched = self.continuity.unmatched(np.asarray(cloud.points), pose)
+        if unmatched > self.config.max_unmatched_fraction:
+            self.unmatched.append((index, unmatched))
+        self.last, self.last_pose = (index, stamp), pose
         constraint = horizontal_constraint(cloud)
         if constraint < self.config.min_horizontal_constraint:
             self.featureless.append((index, constraint))

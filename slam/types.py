@@ -47,6 +47,7 @@ class Keyframe:
     pose: np.ndarray  # world_T_sensor at creation (odometry), updated after optimization
     fingerprint: np.ndarray
     submap: np.ndarray  # (M, 3) float64 in the keyframe's own frame
+    normals: np.ndarray | None = None  # (M, 3) unit normals of the submap's points, float16 (None: not estimated)
 
 
 @dataclass

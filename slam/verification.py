@@ -47,9 +47,12 @@ from slam.types import LoopCandidate, LoopClosure, inv, pose_error, se2_to_se3, 
 reg = o3d.pipelines.registration
 
 
-def _cloud(points: np.ndarray, normal_radius: float) -> o3d.geometry.PointCloud:
+def _cloud(points: np.ndarray, normal_radius: float, normals: np.ndarray | None = None) -> o3d.geometry.PointCloud:
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=normal_radius, max_nn=20))
+    if normals is None:
+        cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=normal_radius, max_nn=20))
+    else:
+        cloud.normals = o3d.utility.Vector3dVector(np.asarray(normals, dtype=np.float64))
     return cloud
 
 
@@ -72,10 +75,16 @@ class LoopVerifier:
         else:
             self._estimation = reg.TransformationEstimationPointToPlane()
 
-    def prepare(self, points: np.ndarray) -> PreparedSubmap:
-        """The per-submap part of verification, to compute once and pass to ``verify`` any number of times."""
+    def normals(self, points: np.ndarray) -> np.ndarray:
+        """Unit normals (n, 3) float32 of a submap's points at ``normal_radius``: the mapping pipeline
+        estimates them once per keyframe and stores them in the map, where tracking uses them too."""
+        return np.asarray(_cloud(points, self.config.normal_radius).normals, dtype=np.float32)
+
+    def prepare(self, points: np.ndarray, normals: np.ndarray | None = None) -> PreparedSubmap:
+        """The per-submap part of verification, to compute once and pass to ``verify`` any number of times;
+        ``normals``: the points' unit normals (``normals()``, kept with the keyframe), estimated here when None."""
         c = self.config
-        cloud = _cloud(points, c.normal_radius)
+        cloud = _cloud(points, c.normal_radius, normals)
         structure = self.structure(points)
         # The wide first passes need few points, as source and as target (Open3D builds the target's kd-tree
         # on every ICP call); normals of its own, since averaging unoriented normals in a voxel can cancel them.
@@ -99,10 +108,10 @@ class LoopVerifier:
         sample = query[rng.choice(len(query), size=min(len(query), c.coarse_samples), replace=False)]
         tree = match if isinstance(match, cKDTree) else cKDTree(match)
         yaws = np.arange(c.yaw_steps) * (2 * np.pi / c.yaw_steps)
-        scores = np.empty(len(yaws))
-        for i, yaw in enumerate(yaws):
-            distances, _ = tree.query(transform_points(se2_to_se3(0, 0, yaw), sample), distance_upper_bound=c.coarse_radius)
-            scores[i] = np.mean(np.isfinite(distances))
+        turned = np.concatenate([transform_points(se2_to_se3(0, 0, yaw), sample) for yaw in yaws])
+        # One query for every yaw, on every core: the search is the per-candidate cost of this step.
+        distances, _ = tree.query(turned, distance_upper_bound=c.coarse_radius, workers=-1)
+        scores = np.isfinite(distances).reshape(len(yaws), len(sample)).mean(axis=1)
         order = np.argsort(-scores)
         return yaws[order], scores[order]
 
@@ -151,7 +160,9 @@ class LoopVerifier:
         c = self.config
         query, match = self._prepared(query), self._prepared(match)
         source, coarse_source, target, coarse_target = query.cloud, query.coarse, match.cloud, match.coarse
-        criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=2 * c.icp_iterations)
+        # Twice register()'s iterations, so that a start 1.5 m / 10 deg off can reach the basin; the same
+        # convergence test (1e-6 instead gave the same verdicts on 113 simulated KITTI candidates, at 1.25x the cost).
+        criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-4, relative_rmse=1e-4, max_iteration=2 * c.icp_iterations)
         d, turn = c.stability_shift, np.radians(c.stability_yaw_deg)
         # Shifts in the match frame, yaw about the query's own origin.
         starts = [se2_to_se3(x, y, 0) @ match_T_query for x, y in ((d, 0), (-d, 0), (0, d), (0, -d))]

@@ -13,7 +13,7 @@ from slam.types import Keyframe, LoopClosure, se2_to_se3, transform_points
 
 EXPECTED_FILES = {
     "manifest.json", "graph.g2o", "keyframes.npz", "fingerprints.npy", "submaps/points.npy", "submaps/offsets.npy",
-    "map.ply", "poses_kitti.txt", "poses_tum.txt", "loops.csv", "loops_rejected.csv", "config.yaml",
+    "submaps/normals.npy", "map.ply", "poses_kitti.txt", "poses_tum.txt", "loops.csv", "loops_rejected.csv", "config.yaml",
 }  # fmt: skip
 
 
@@ -26,7 +26,9 @@ def make_map_inputs(seed: int = 0, keyframes: int = 6, frames_per_keyframe: int 
         pose = se2_to_se3(2.0 * i, 0.1 * i, 0.05 * i)
         graph.add_keyframe(pose)
         submap = rng.uniform(-10, 10, size=(200 + 10 * i, 3))
-        kfs.append(Keyframe(i, i * frames_per_keyframe, 0.1 * i * frames_per_keyframe, pose, rng.normal(size=8), submap))
+        normals = rng.normal(size=submap.shape)
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        kfs.append(Keyframe(i, i * frames_per_keyframe, 0.1 * i * frames_per_keyframe, pose, rng.normal(size=8), submap, normals))
     graph.add_loop(keyframes - 1, 0, se2_to_se3(10.0, 0.5, 0.25))
     graph.optimize()
     for kf in kfs:
@@ -65,6 +67,7 @@ def test_round_trip_writes_every_file(tmp_path):
     np.testing.assert_allclose(prior.fingerprints, np.stack([kf.fingerprint for kf in kfs]), rtol=1e-6)
     for i, kf in enumerate(kfs):
         np.testing.assert_allclose(prior.submap(i), kf.submap, atol=1e-5)  # stored as float32
+        np.testing.assert_allclose(prior.submap_normals(i), kf.normals, atol=2e-3)  # float16
     assert prior.map_cloud.shape[1] == 3 and 0 < len(prior.map_cloud) <= sum(len(kf.submap) for kf in kfs)
     assert [(lp["query_frame"], lp["match_frame"]) for lp in prior.loops] == [(15, 0)]
     assert prior.loops[0]["fitness"] == pytest.approx(0.81)
@@ -137,6 +140,24 @@ def test_load_refusals(tmp_path):
     manifest_path.write_text("{ not json")
     with pytest.raises(MapError, match="corrupt manifest"):
         load_prior_map(path)
+
+
+def test_a_version_1_map_without_normals_still_loads_and_tracks(tmp_path):
+    """Maps written before the submap normals were stored (format version 1) stay usable: they load without
+    normals, and relocalization estimates them itself."""
+    from slam.relocalization.pipeline import submap_source
+    from slam.relocalization.tracking import MapRegistration
+
+    path = save_prior_map(tmp_path / "map", **make_map_inputs())
+    (path / "submaps" / "normals.npy").unlink()
+    manifest = json.loads((path / "manifest.json").read_text())
+    del manifest["files"]["submaps/normals.npy"]
+    (path / "manifest.json").write_text(json.dumps({**manifest, "format_version": 1}))
+    prior = load_prior_map(path)
+    assert prior.submap_normals(0) is None
+    registration = MapRegistration(prior.map_cloud, PipelineConfig().reloc, prior.keyframe_poses, submap_source(prior))
+    target = registration.local_map(prior.keyframe_poses[0][:2, 3])
+    assert target.has_normals() and np.allclose(np.linalg.norm(np.asarray(target.normals), axis=1), 1.0)
 
 
 def test_map_cloud_is_voxelized_and_covers_every_submap():

@@ -22,7 +22,7 @@ pytestmark = pytest.mark.slow
 
 MAP_FILES = {
     "manifest.json", "graph.g2o", "keyframes.npz", "fingerprints.npy", "submaps/points.npy", "submaps/offsets.npy",
-    "map.ply", "poses_kitti.txt", "poses_tum.txt", "loops.csv", "loops_rejected.csv", "config.yaml",
+    "submaps/normals.npy", "map.ply", "poses_kitti.txt", "poses_tum.txt", "loops.csv", "loops_rejected.csv", "config.yaml",
 }  # fmt: skip
 
 

@@ -62,7 +62,7 @@ def test_overlapping_submaps_make_one_voxelized_target_that_still_tracks(kitti_s
     config = RelocConfig()
     keyframe_poses = np.stack([se2_to_se3(float(i), 0.0, 0.0) for i in range(8)])
     submaps = [transform_points(inv(pose), kitti_scan) for pose in keyframe_poses]  # each in its own frame
-    registration = MapRegistration(kitti_scan, config, keyframe_poses, lambda i: submaps[i])
+    registration = MapRegistration(kitti_scan, config, keyframe_poses, lambda i: (submaps[i], None))
     target = registration.local_map(np.array([3.5, 0.0]))
     one_scan = np.asarray(registration.prepare_scan(kitti_scan).points)
     assert len(target.points) <= 1.1 * len(one_scan)  # not 8x: the duplicates are merged
@@ -72,6 +72,19 @@ def test_overlapping_submaps_make_one_voxelized_target_that_still_tracks(kitti_s
     step = tracker.track(transform_points(inv(truth), kitti_scan), se2_to_se3(0.9, 0.0, 0.0))  # 0.4 m, 2 deg off
     t, r = pose_error(truth, step.pose)
     assert step.ok and t < 0.05 and np.degrees(r) < 0.2
+
+
+def test_the_tracking_target_is_rebuilt_only_when_its_nearer_keyframes_are_left_behind(kitti_scan):
+    """Keyframes every 3 m along a street, the target of the 8 nearest: driving on keeps the target while the
+    4 nearest keyframes are still in it (building a target costs more than an ICP pass), then moves it on."""
+    config = RelocConfig(local_map_keyframes=8)
+    keyframe_poses = np.stack([se2_to_se3(3.0 * i, 0.0, 0.0) for i in range(20)])
+    registration = MapRegistration(kitti_scan, config, keyframe_poses, lambda i: (kitti_scan[:2000], None))
+    first = registration.local_map(np.array([10.5, 0.0]))  # keyframes 0-7
+    assert registration.local_map(np.array([16.5, 0.0])) is first  # nearest 4: keyframes 4-7
+    moved = registration.local_map(np.array([19.5, 0.0]))  # nearest 4: 5-8, and 8 is not in the target
+    assert moved is not first
+    assert registration._target[0] == tuple(range(3, 11))
 
 
 def test_heading_search_finds_an_unknown_heading(kitti_scan, registration):

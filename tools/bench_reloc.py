@@ -7,8 +7,9 @@ Odometry deltas and fingerprints of session 1 are computed once and shared by al
 top-1 / top-k variants. Prints per sequence and variant: success rate (converged, then within 1 m / 2 deg
 of the truth to the end), distance and time to convergence (median, p95), tracking share (position error
 < 0.1 m and heading error < 0.2 deg, as the paper counts them; also with the full 3-D rotation error, stricter),
-MCL ms per frame; writes the localization probability vs distance travelled curve (PNG). ``--variant``
-compares reloc settings on the same starts; each session's inputs are cached on disk next to its log.
+MCL ms per frame, wall ms per tracking frame (the whole step: fingerprint match and ICP); writes the
+localization probability vs distance travelled curve (PNG). ``--variant`` compares reloc settings on the same
+starts; each session's inputs are cached on disk next to its log.
 
   .venv/bin/python tools/bench_reloc.py --routes kitti06 town --starts 50 --frames 40
   .venv/bin/python tools/bench_reloc.py --routes kitti02 --variant "strict:heading_min_fitness=0.6,heading_margin=1"
@@ -124,10 +125,13 @@ def session_inputs(log, config: PipelineConfig, fingerprinter, needed: set[int])
 
 def run_start(prior, inputs, gt, start, count, config, travelled, stamps):
     relocalizer = Relocalizer(prior.keyframe_poses, prior.fingerprints, prior.map_cloud, config.reloc, submap_source(prior))
-    statuses, errors, headings, mcl = [], [], [], []
+    statuses, errors, headings, mcl, track_ms = [], [], [], [], []
     for i in range(start, start + count):
         points, fingerprint, delta = inputs[i]
+        started = time.perf_counter()
         state = relocalizer.step(points, fingerprint, None if i == start else delta)
+        if state.status == TRACKING:
+            track_ms.append(1e3 * (time.perf_counter() - started))
         statuses.append(state.status)
         errors.append(pose_error(gt[i], state.pose))
         headings.append(heading_error(gt[i], state.pose))
@@ -136,7 +140,7 @@ def run_start(prior, inputs, gt, start, count, config, travelled, stamps):
     statuses, errors, headings = np.array(statuses), np.array(errors), np.degrees(headings)
     converged = np.flatnonzero(statuses == CONVERGED)
     tracked = np.isin(statuses, [CONVERGED, TRACKING])
-    result = {"converged": bool(len(converged)), "mcl": mcl}
+    result = {"converged": bool(len(converged)), "mcl": mcl, "track_ms": track_ms}
     if len(converged):
         c = int(converged[0])
         after = errors[c:]
@@ -213,6 +217,7 @@ def main() -> None:
             fine = np.mean([r["fine"] for r in done]) if done else float("nan")
             fine_rotation = np.mean([r["fine_rotation"] for r in done]) if done else float("nan")
             mcl_ms = 1000 * np.mean(np.concatenate([r["mcl"] for r in runs]))
+            track_ms = np.concatenate([r["track_ms"] for r in runs]) if any(r["track_ms"] for r in runs) else np.array([np.nan])
             row = {
                 "route": route, "frames": f"{len(log)} ({args.query_frames or args.sim_frames}, {args.sensor})", "starts": len(runs),
                 "variant": label, "top-k": k, "converged": f"{len(done)}/{len(runs)}", "success within 20 m": f"{100 * success20:.0f} %",
@@ -221,6 +226,7 @@ def main() -> None:
                 "tracking < 0.1 m & 0.2 deg heading": f"{100 * fine:.1f} %",
                 "... & 0.2 deg 3-D rotation": f"{100 * fine_rotation:.1f} %",
                 "MCL ms/frame": f"{mcl_ms:.2f} ({config.reloc.particles} particles)",
+                "tracking frame ms median / p95": f"{np.median(track_ms):.0f} / {np.percentile(track_ms, 95):.0f}",
             }  # fmt: skip
             rows.append(row)
             print("  " + ", ".join(f"{key}: {value}" for key, value in row.items()))

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Callable, Protocol
 
 import numpy as np
+import open3d as o3d
 from scipy.spatial import cKDTree
 
 from slam.config import PipelineConfig, RelocConfig, save_config
@@ -30,8 +31,9 @@ from slam.datasets.base import DriveLog, FrameRange
 from slam.datasets.scans import iter_frames
 from slam.metrics import tracking_errors
 from slam.odometry import Odometry
+from slam.odometry_health import ScanContinuity
 from slam.relocalization.mcl import ParticleFilter
-from slam.relocalization.tracking import MapRegistration, PoseTracker
+from slam.relocalization.tracking import MapRegistration, PoseTracker, SubmapSource
 from slam.threads import frame_loop_threads
 from slam.trajectory_io import write_trajectory
 from slam.types import DataError, Frame, inv, pose_error, se2_to_se3, transform_points, yaw_of
@@ -80,9 +82,9 @@ class Relocalizer:
         fingerprints: np.ndarray,
         map_cloud: np.ndarray,
         config: RelocConfig,
-        submap: Callable[[int], np.ndarray] | None = None,
+        submap: SubmapSource | None = None,
     ):
-        """``submap(i)``: keyframe i's local cloud in its own frame (the ICP target); None: the map cloud."""
+        """``submap(i)``: keyframe i's local cloud in its own frame and its normals (the ICP target); None: the map cloud."""
         self.config = config
         self.keyframe_poses = np.asarray(keyframe_poses, dtype=float)
         self.fingerprint_index = cKDTree(np.asarray(fingerprints, dtype=float))
@@ -258,13 +260,13 @@ def map_consistent_ground_truth(gt: np.ndarray, keyframe_poses: np.ndarray, keyf
 # --- the pipeline ---------------------------------------------------------------------------------------
 
 
-def submap_source(prior_map) -> Callable[[int], np.ndarray] | None:
-    """The map's keyframe submaps as ICP targets (None: a map held in memory without submaps)."""
+def submap_source(prior_map) -> SubmapSource | None:
+    """The map's keyframe submaps and their normals as ICP targets (None: a map held in memory without submaps)."""
     try:
         prior_map.submap(0)
     except (TypeError, AttributeError):
         return None
-    return prior_map.submap
+    return lambda i: (prior_map.submap(i), prior_map.submap_normals(i))
 
 
 def _first_pose(prior_map) -> np.ndarray | None:
@@ -377,19 +379,28 @@ class RelocalizationPipeline:
             submap_source(self.prior_map),
         )  # fmt: skip
         odometry = Odometry(self.config.odometry, self.config.data)
+        continuity = ScanContinuity(self.config.odometry)
         gt = ground_truth_in_map_frame(self.log, self.prior_map.manifest, _first_pose(self.prior_map))
         self.visualizer.log_map_cloud(self.prior_map.map_cloud)
         self.visualizer.log_keyframes(self.prior_map.keyframe_poses)
         states, indices, stamps, travelled, distance = [], [], [], [], 0.0
         for i, frame in iter_frames(self.log, self.config.data.on_bad_frame):
-            odometry.register_frame(frame)
+            pose = odometry.register_frame(frame)
             delta = odometry.last_delta if states else None
-            jumped = delta is not None and np.linalg.norm(delta[:3, 3]) > self.config.reloc.max_odometry_step
+            # A jump in the log (kidnapping, a gap): scan matching either leaps or stays put while the scene
+            # jumps (most of the scan then lands away from the previous one).
+            unmatched = continuity.unmatched(self._continuity_points(odometry), pose)
+            jumped = delta is not None and (
+                np.linalg.norm(delta[:3, 3]) > self.config.reloc.max_odometry_step
+                or unmatched > self.config.odometry.max_unmatched_fraction
+            )
             if jumped:
-                # A jump in the log (kidnapping, a gap) leaves scan matching diverged: start it afresh here.
-                # The pose is unknown after it, too: drop tracking and search globally.
+                # Scan matching diverged: start it afresh here. The pose is unknown after it, too: drop
+                # tracking and search globally.
                 odometry = Odometry(self.config.odometry, self.config.data)
-                odometry.register_frame(frame)
+                pose = odometry.register_frame(frame)
+                continuity = ScanContinuity(self.config.odometry)
+                continuity.unmatched(self._continuity_points(odometry), pose)  # the next frame's reference
                 delta = None
                 relocalizer.lose()
             distance += 0.0 if delta is None else float(np.linalg.norm(delta[:3, 3]))
@@ -427,6 +438,12 @@ class RelocalizationPipeline:
         if self.out is not None:
             self.write(result)
         return result
+
+    def _continuity_points(self, odometry: Odometry) -> np.ndarray:
+        """The scan the jump check compares, as the mapping pipeline's odometry health check takes it: KISS-ICP's
+        downsampled scan (already made), voxelized at the odometry voxel size."""
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(odometry.last_scan_downsampled))
+        return np.asarray(cloud.voxel_down_sample(self.config.odometry.voxel_size).points)
 
     def _log_frame(self, i: int, frame: Frame, state: FrameState, relocalizer: Relocalizer, gt: np.ndarray | None):
         viz = self.visualizer

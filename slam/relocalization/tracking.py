@@ -1,8 +1,8 @@
 """Fine pose from ICP against the prior map's cloud, and frame-by-frame tracking with failure detection.
 
 Coarse to fine as in the paper: the MCL pose seeds point-to-plane ICP (open3d) of the current scan against
-the map cloud, which gives the 6-DoF pose; tracking then predicts by odometry and corrects by ICP against
-the map cloud cropped around the pose.
+the map, which gives the 6-DoF pose; tracking then predicts by odometry and corrects by ICP against the
+map's keyframe submaps around the pose: a gated pass on a coarse scan, then a short sharpening pass.
 """
 
 from __future__ import annotations
@@ -24,6 +24,10 @@ _STRUCTURE_MAX_NORMAL_Z = 0.7
 _AGREEMENT_DEG = 3.0
 
 
+# Keyframe i's submap in its own frame: points (n, 3) and their unit normals (None: estimated here).
+SubmapSource = Callable[[int], tuple[np.ndarray, np.ndarray | None]]
+
+
 @dataclass(frozen=True)
 class Registration:
     pose: np.ndarray  # world_T_sensor after ICP
@@ -40,11 +44,13 @@ def voxelized_scan(points: np.ndarray, voxel: float) -> o3d.geometry.PointCloud:
 class MapRegistration:
     """ICP of scans against the prior map.
 
-    The target is the map around the pose: the keyframe submaps nearest to it when ``submap`` is given (each
-    placed by its keyframe pose, normals estimated once per submap on its dense points and cached: better
-    planes than the voxelized global cloud gives), else the global map cloud cropped to ``local_map_radius``.
-    Overlapping submaps repeat the same surfaces, so their union is voxelized at ``icp_voxel``: Open3D builds
-    a kd-tree of the target on every ICP call, and that build was most of the tracking time.
+    The target is the map around the pose: the submaps of the ``local_map_keyframes`` keyframes nearest to it
+    when ``submap`` is given (each placed by its keyframe pose, with the normals of its dense points: the
+    map's own, estimated here for a map without them; better planes than the voxelized global cloud gives),
+    else the global map cloud cropped to ``local_map_radius``. Overlapping submaps repeat the same surfaces,
+    so their union is voxelized at ``icp_voxel``: Open3D builds a kd-tree of the target on every ICP call.
+    The target is rebuilt only when the pose's nearest keyframes are no longer all in it (its nearer half:
+    a new target every few keyframes of travel, not on every frame).
     """
 
     def __init__(
@@ -52,7 +58,7 @@ class MapRegistration:
         map_cloud: np.ndarray,
         config: RelocConfig,
         keyframe_poses: np.ndarray | None = None,
-        submap: Callable[[int], np.ndarray] | None = None,
+        submap: SubmapSource | None = None,
     ):
         if len(map_cloud) == 0:
             raise ValueError("the prior map's cloud is empty")
@@ -74,8 +80,9 @@ class MapRegistration:
             return self.cloud.select_by_index(indices)
         k = min(self.config.local_map_keyframes, self._keyframe_xy.n)
         _, nearest = self._keyframe_xy.query(center_xy, k=k)
-        key = tuple(sorted(np.atleast_1d(nearest).tolist()))
-        if self._target is None or self._target[0] != key:
+        nearest = np.atleast_1d(nearest).tolist()
+        if self._target is None or not set(nearest[: max(1, k // 2)]) <= set(self._target[0]):
+            key = tuple(sorted(nearest))
             union = o3d.geometry.PointCloud()
             for i in key:
                 union += self._placed_submap(i)
@@ -87,22 +94,30 @@ class MapRegistration:
 
     def _placed_submap(self, i: int) -> o3d.geometry.PointCloud:
         if i not in self._submaps:
-            cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(self._submap(i), dtype=np.float64)))
-            cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * self.config.icp_voxel, max_nn=20))
+            points, normals = self._submap(i)
+            cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+            if normals is None:
+                cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * self.config.icp_voxel, max_nn=20))
+            else:
+                cloud.normals = o3d.utility.Vector3dVector(np.asarray(normals, dtype=np.float64))
             self._submaps[i] = cloud.transform(self.keyframe_poses[i])
         return self._submaps[i]
 
     def prepare_scan(self, points: np.ndarray) -> o3d.geometry.PointCloud:
         return voxelized_scan(points, self.config.icp_voxel)
 
-    def register(self, scan: o3d.geometry.PointCloud, initial: np.ndarray, distances: tuple[float, ...]) -> Registration:
-        """Point-to-plane ICP from ``initial`` with shrinking correspondence distances (the last one scores)."""
+    def register(
+        self, scan: o3d.geometry.PointCloud, initial: np.ndarray, distances: tuple[float, ...], max_iteration: int = 30
+    ) -> Registration:
+        """Point-to-plane ICP from ``initial`` with shrinking correspondence distances (the last one scores);
+        each pass ends after ``max_iteration`` or once fitness and RMSE settle (``icp_relative_change``)."""
         target = self.local_map(initial[:2, 3])
         if len(target.points) < 3:
             return Registration(initial, 0.0, np.inf)
         pose = initial
         estimation = o3d.pipelines.registration.TransformationEstimationPointToPlane()
-        criteria = o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=30)
+        change = self.config.icp_relative_change
+        criteria = o3d.pipelines.registration.ICPConvergenceCriteria(change, change, max_iteration)
         for distance in distances:
             result = o3d.pipelines.registration.registration_icp(scan, target, distance, pose, estimation, criteria)
             pose = np.asarray(result.transformation).copy()
@@ -115,10 +130,11 @@ class MapRegistration:
 
     def sharpen(self, scan: o3d.geometry.PointCloud, pose: np.ndarray) -> np.ndarray:
         """One more ICP pass at ``track_fine_correspondence`` from a pose the gates accepted (they judged the
-        wider pass; this one only sharpens it). Unchanged when the option is off."""
+        wider pass; this one only sharpens it): a few iterations, it starts converged. Unchanged when the
+        option is off."""
         if self.config.track_fine_correspondence is None:
             return pose
-        return self.register(scan, pose, (self.config.track_fine_correspondence,)).pose
+        return self.register(scan, pose, (self.config.track_fine_correspondence,), self.config.track_sharpen_iterations).pose
 
     def accepts(self, registration: Registration) -> bool:
         return registration.fitness >= self.config.track_min_fitness and registration.rmse <= self.config.icp_max_rmse
@@ -207,7 +223,9 @@ class PoseTracker:
     def track(self, points: np.ndarray, odometry_delta: np.ndarray) -> TrackStep:
         """Predict by odometry; when that fails the gates, by the last tracked motion (odometry can diverge
         where the scene is degenerate for scan-to-scan matching, while the map still pins the pose)."""
-        scan = self.registration.prepare_scan(points)
+        # Coarser than relocalization's scan: odometry predicts the pose closely, and on simulated KITTI
+        # routes the share of frames tracked within 0.1 m / 0.2 deg stayed the same at a third of the ICP cost.
+        scan = voxelized_scan(points, self.config.track_voxel)
         for delta in (odometry_delta, self.motion):
             predicted = self.pose @ delta
             result = self.registration.register(scan, predicted, (self.config.icp_max_correspondence,))
