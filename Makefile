@@ -30,7 +30,9 @@ demo: install
 test: install
 	$(PY) -m pytest -q
 
+# The peers (KISS-SLAM, MapClosures) and faiss are only for the side-by-side and index-scaling rows.
 bench: install
+	$(PY) -m pip install --quiet --no-cache-dir --progress-bar off -e ".[peers,faiss]"
 	$(VENV)/bin/locnet-slam bench
 
 clean-venv:

@@ -27,6 +27,7 @@ import sys
 import tempfile
 import time
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Callable
 
@@ -146,9 +147,10 @@ def cached_log(route: str, session: int, frames: str, config: PipelineConfig):
 # --- 1. stages ----------------------------------------------------------------------------------------------
 
 
-def verification_inputs(result: MappingResult, count: int) -> tuple[list, str]:
+def verification_inputs(result: MappingResult, count: int, verifier: LoopVerifier) -> tuple[list, str]:
     """Loop candidates to re-verify: the run's own (real candidates) first, then keyframe pairs 3 apart
-    (neighbours 1 apart: overlapping submaps that pass the cheap gates, so the costly stability check runs)."""
+    (neighbours 1 apart: overlapping submaps that pass the cheap gates, so the costly stability check runs).
+    Each submap is prepared inside the timed call, from its keyframe's normals, as mapping does."""
     keyframes = result.keyframes
     travel = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(result.odometry_poses[:, :3, 3], axis=0), axis=1))]
     pairs = [(loop.query, loop.match) for loop in result.loops][:count]
@@ -159,7 +161,8 @@ def verification_inputs(result: MappingResult, count: int) -> tuple[list, str]:
         query, match = keyframes[q], keyframes[m]
         predicted = inv(result.odometry_poses[match.frame_index]) @ result.odometry_poses[query.frame_index]
         travelled = float(travel[query.frame_index] - travel[match.frame_index])
-        inputs.append((LoopCandidate(q, m, 0.0), query.submap, match.submap, predicted, travelled))
+        submaps = [partial(verifier.prepare, kf.submap, kf.normals) for kf in (query, match)]
+        inputs.append((LoopCandidate(q, m, 0.0), *submaps, predicted, travelled))
     return inputs, f"{real} candidates of the run + {len(pairs) - real} neighbouring keyframe pairs"
 
 
@@ -212,7 +215,7 @@ def stage_section(mode: Mode, config, fingerprinter, log, reloc_log, out_dir: Pa
     prior = load_prior_map(map_dir)
 
     verifier = LoopVerifier(config.verification)
-    inputs, verification_note = verification_inputs(mapping, mode.verifications)
+    inputs, verification_note = verification_inputs(mapping, mode.verifications, verifier)
     verify_ms, closures = timings_ms(verifier.verify, inputs)
 
     keyframe_odometry = np.stack([mapping.odometry_poses[kf.frame_index] for kf in mapping.keyframes])

@@ -106,6 +106,8 @@ reloc:
   min_consistency: 0.02
   max_fingerprint_distance: null
   fingerprint_gate_factor: 2.0
+  mode_radius: 8.0
+  converged_weight: 0.8
   converged_spread: 2.0
   converged_yaw_spread_deg: 10.0
   min_frames: 5
@@ -116,15 +118,19 @@ reloc:
   heading_hypotheses: 3
   heading_samples: 2000
   heading_radius: 2.0
-  heading_min_fitness: 0.6
+  heading_min_fitness: 0.45
+  heading_margin: 1.5
   icp_voxel: 0.5
   icp_max_correspondence: 1.0
   icp_max_rmse: 0.4
   local_map_radius: 60.0
   local_map_keyframes: 8
+  track_voxel: 1.0
+  icp_relative_change: 0.0001
   track_min_fitness: 0.5
   track_max_jump: 1.0
   track_fine_correspondence: 0.3
+  track_sharpen_iterations: 5
   failures_to_lost: 3
   max_odometry_step: 5.0
   seed: 0
