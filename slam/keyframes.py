@@ -18,6 +18,17 @@ from slam.config import KeyframeConfig
 from slam.types import inv, pose_error, transform_points
 
 
+def cloud_with_normals(points: np.ndarray, normal_radius: float, normals: np.ndarray | None = None) -> o3d.geometry.PointCloud:
+    """An Open3D cloud of ``points`` with the given unit normals (a submap's, kept with its keyframe), or with
+    normals estimated from at most 20 neighbours within ``normal_radius`` when None."""
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    if normals is None:
+        cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=normal_radius, max_nn=20))
+    else:
+        cloud.normals = o3d.utility.Vector3dVector(np.asarray(normals, dtype=np.float64))
+    return cloud
+
+
 def voxelize(points: np.ndarray, voxel: float) -> np.ndarray:
     """One point per voxel, the first, as KISS-ICP keeps its map: ~5x faster than Open3D's voxel grid, which
     averages each voxel. For one scan per frame; a keyframe's submap averages (``take_keyframe``)."""

@@ -83,17 +83,19 @@ class PriorMap:
 
     def submap(self, i: int) -> np.ndarray:
         """Keyframe ``i``'s local cloud (n, 3) float64 in its own frame."""
-        if not 0 <= i < len(self):
-            raise IndexError(f"{self.path}: keyframe {i} out of range (map has {len(self)} keyframes)")
-        return np.asarray(self._submap_points[self._submap_offsets[i] : self._submap_offsets[i + 1]], dtype=np.float64)
+        return np.asarray(self._submap_points[self._submap_rows(i)], dtype=np.float64)
 
     def submap_normals(self, i: int) -> np.ndarray | None:
         """The unit normals (n, 3) float64 of ``submap(i)``'s points, or None (a version 1 map has none)."""
         if self._submap_normals is None:
             return None
-        self.submap(i)  # the same range check
-        normals = np.asarray(self._submap_normals[self._submap_offsets[i] : self._submap_offsets[i + 1]], dtype=np.float64)
+        normals = np.asarray(self._submap_normals[self._submap_rows(i)], dtype=np.float64)
         return normals / np.linalg.norm(normals, axis=1, keepdims=True)  # float16 rounding
+
+    def _submap_rows(self, i: int) -> slice:
+        if not 0 <= i < len(self):
+            raise IndexError(f"{self.path}: keyframe {i} out of range (map has {len(self)} keyframes)")
+        return slice(self._submap_offsets[i], self._submap_offsets[i + 1])
 
     @property
     def frame_poses(self) -> np.ndarray:

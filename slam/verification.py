@@ -42,18 +42,10 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from slam.config import VerificationConfig
+from slam.keyframes import cloud_with_normals
 from slam.types import LoopCandidate, LoopClosure, inv, pose_error, se2_to_se3, transform_points
 
 reg = o3d.pipelines.registration
-
-
-def _cloud(points: np.ndarray, normal_radius: float, normals: np.ndarray | None = None) -> o3d.geometry.PointCloud:
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-    if normals is None:
-        cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=normal_radius, max_nn=20))
-    else:
-        cloud.normals = o3d.utility.Vector3dVector(np.asarray(normals, dtype=np.float64))
-    return cloud
 
 
 @dataclass
@@ -78,17 +70,17 @@ class LoopVerifier:
     def normals(self, points: np.ndarray) -> np.ndarray:
         """Unit normals (n, 3) float32 of a submap's points at ``normal_radius``: the mapping pipeline
         estimates them once per keyframe and stores them in the map, where tracking uses them too."""
-        return np.asarray(_cloud(points, self.config.normal_radius).normals, dtype=np.float32)
+        return np.asarray(cloud_with_normals(points, self.config.normal_radius).normals, dtype=np.float32)
 
     def prepare(self, points: np.ndarray, normals: np.ndarray | None = None) -> PreparedSubmap:
         """The per-submap part of verification, to compute once and pass to ``verify`` any number of times;
         ``normals``: the points' unit normals (``normals()``, kept with the keyframe), estimated here when None."""
         c = self.config
-        cloud = _cloud(points, c.normal_radius, normals)
+        cloud = cloud_with_normals(points, c.normal_radius, normals)
         structure = self.structure(points)
         # The wide first passes need few points, as source and as target (Open3D builds the target's kd-tree
         # on every ICP call); normals of its own, since averaging unoriented normals in a voxel can cancel them.
-        coarse = _cloud(np.asarray(cloud.voxel_down_sample(c.coarse_radius / 2).points), c.coarse_radius)
+        coarse = cloud_with_normals(np.asarray(cloud.voxel_down_sample(c.coarse_radius / 2).points), c.coarse_radius)
         return PreparedSubmap(
             cloud=cloud,
             coarse=coarse,

@@ -15,6 +15,7 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from slam.config import RelocConfig
+from slam.keyframes import cloud_with_normals
 from slam.types import inv, pose_error, transform_points
 
 # Points whose normal is this far from vertical are structure (walls, poles, trunks): the ground matches at
@@ -63,8 +64,7 @@ class MapRegistration:
         if len(map_cloud) == 0:
             raise ValueError("the prior map's cloud is empty")
         self.config = config
-        self.cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(map_cloud, dtype=np.float64)))
-        self.cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * config.icp_voxel, max_nn=20))
+        self.cloud = cloud_with_normals(map_cloud, 3.0 * config.icp_voxel)
         self._tree_xy = cKDTree(np.asarray(map_cloud)[:, :2])
         use_submaps = submap is not None and keyframe_poses is not None and config.local_map_keyframes > 0
         self.keyframe_poses = keyframe_poses if use_submaps else None
@@ -95,11 +95,7 @@ class MapRegistration:
     def _placed_submap(self, i: int) -> o3d.geometry.PointCloud:
         if i not in self._submaps:
             points, normals = self._submap(i)
-            cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-            if normals is None:
-                cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * self.config.icp_voxel, max_nn=20))
-            else:
-                cloud.normals = o3d.utility.Vector3dVector(np.asarray(normals, dtype=np.float64))
+            cloud = cloud_with_normals(points, 3.0 * self.config.icp_voxel, normals)
             self._submaps[i] = cloud.transform(self.keyframe_poses[i])
         return self._submaps[i]
 
