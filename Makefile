@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: install demo test bench clean-venv
+.PHONY: install demo test lint bench clean-venv
 
 # PyTorch's Linux wheel brings ~4 GB of CUDA libraries. pip keeps every wheel it downloaded until its
 # command ends, so torch goes in first, on its own: the install's peak disk use drops by the size of
@@ -29,6 +29,10 @@ demo: install
 
 test: install
 	$(PY) -m pytest -q
+
+lint: install
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 # The peers (KISS-SLAM, MapClosures) and faiss are only for the side-by-side and index-scaling rows.
 bench: install

@@ -11,11 +11,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
+
 from locnet.config import RepresentationConfig
 from locnet.representation import frame_representation
 from slam.datasets.base import DriveLog
@@ -119,7 +120,7 @@ class TrainingSet:
     logs: np.ndarray  # (n,) index of the cache each scan came from
 
     @classmethod
-    def load(cls, caches: list[Path]) -> "TrainingSet":
+    def load(cls, caches: list[Path]) -> TrainingSet:
         parts = [np.load(path) for path in caches]
         return cls(
             images=np.concatenate([p["images"] for p in parts]),
@@ -131,4 +132,3 @@ class TrainingSet:
 
     def __len__(self) -> int:
         return len(self.stamps)
-

@@ -21,9 +21,9 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -62,7 +62,9 @@ def drive_descriptors(drive: Drive, representation: RepresentationConfig, cache_
 
     route = load_route(drive.route)
     # The route's poses are part of the key: a corrected trajectory must not reuse scans of the old one.
-    key = hashlib.sha1(json.dumps([drive.name, SIM_VERSION, representation.model_dump()]).encode() + route.poses.tobytes())
+    key = hashlib.sha1(
+        json.dumps([drive.name, SIM_VERSION, representation.model_dump()]).encode() + route.poses.tobytes()
+    )
     path = Path(cache_dir) / "eval" / f"{drive.name}-{key.hexdigest()[:12]}.npz"
     if path.is_file():
         return dict(np.load(path))
@@ -143,7 +145,9 @@ class Evaluation:
         self.config = config
         self.eval = config.eval
         self.cache_dir = Path(cache_dir or DEFAULT_CACHE)
-        self.fingerprinters = {m: load_fingerprinter(m, weights if m == "locnet" else None, config) for m in self.eval.methods}
+        self.fingerprinters = {
+            m: load_fingerprinter(m, weights if m == "locnet" else None, config) for m in self.eval.methods
+        }
         locnet = self.fingerprinters.get("locnet")
         self.representation = locnet.representation if locnet else config.representation
 
@@ -187,7 +191,8 @@ class Evaluation:
                     result.scans[name] = len(query_data["stamps"])
                 else:  # Fig. 4 on 00 (HDL-64)
                     result.localization[method] = localization_probability(
-                        d, map_data["positions"], query_data["positions"], e.localization_p)
+                        d, map_data["positions"], query_data["positions"], e.localization_p
+                    )
 
 
 def markdown_table(header: list[str], rows: list[list[str]]) -> str:
@@ -208,7 +213,9 @@ def write_outputs(result: EvaluationResult, config, out: Path, seconds: dict) ->
     t1 = markdown_table(["Methods"] + [f"p={p:g}m" for p in e.distances],
                         [[LABELS[m]] + [f"{result.table1[m][p]:.3f}" for p in e.distances] for m in result.table1])  # fmt: skip
     columns = list(next(iter(result.table2.values())))
-    t2 = markdown_table(["Methods"] + columns, [[LABELS[m]] + [f"{result.table2[m][c]:.3f}" for c in columns] for m in methods])
+    t2 = markdown_table(
+        ["Methods"] + columns, [[LABELS[m]] + [f"{result.table2[m][c]:.3f}" for c in columns] for m in methods]
+    )
     tables = (f"**Table I** F1max on simulated 00 (HDL-64, every {e.frame_step}th scan) with different p\n\n{t1}\n\n"
               f"**Table II** F1max at p = 3 m\n\n{t2}\n")  # fmt: skip
     (out / "tables.md").write_text(tables)
@@ -247,8 +254,11 @@ def write_outputs(result: EvaluationResult, config, out: Path, seconds: dict) ->
         paths["localization"] = out / "localization.png"
         rows = [[LABELS[m], *(f"{100 * prob[np.searchsorted(x, d)]:.1f}%" for d in (0, 5, 10, 20))]
                 for m, (x, prob, _) in result.localization.items()]  # fmt: skip
-        fig4 = "**Fig. 4** localization probability after travelling x m\n\n" + markdown_table(
-            ["Methods", "0 m", "5 m", "10 m", "20 m"], rows) + "\n\n![localization](localization.png)\n"
+        fig4 = (
+            "**Fig. 4** localization probability after travelling x m\n\n"
+            + markdown_table(["Methods", "0 m", "5 m", "10 m", "20 m"], rows)
+            + "\n\n![localization](localization.png)\n"
+        )
     scans = ", ".join(f"{k}: {v}" for k, v in result.scans.items())
     timing = ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items())
     report = (f"# LocNet evaluation\n\n{(__doc__ or '').strip()}\n\nScans per setting: {scans}.\nTimings: {timing}.\n\n"

@@ -6,8 +6,8 @@ the handcrafted methods (fast-histogram, scan-context, spin-image, esf) share th
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 import torch

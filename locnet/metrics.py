@@ -60,7 +60,9 @@ def pair_curve(
     return precision_recall(descriptor_distance, metric <= p)
 
 
-def euclidean_pair_distances(fingerprints: np.ndarray, i: np.ndarray, j: np.ndarray, chunk: int = 1 << 20) -> np.ndarray:
+def euclidean_pair_distances(
+    fingerprints: np.ndarray, i: np.ndarray, j: np.ndarray, chunk: int = 1 << 20
+) -> np.ndarray:
     fingerprints = np.asarray(fingerprints, dtype=np.float32)
     out = np.empty(len(i), dtype=np.float32)
     for s in range(0, len(i), chunk):  # chunks keep the (pairs, d) difference array small

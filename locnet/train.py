@@ -8,9 +8,9 @@ is stored as the checkpoint's calibration (the default loop-closure threshold do
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -64,7 +64,9 @@ class Trainer:
         self.val_pairs = self._pairs(self.val_mask, rng) if self.val_mask.any() else np.empty((0, 3), np.int64)
         self.images = torch.from_numpy(data.images)
         self.branch = LocNet(model, (representation.rings, representation.buckets))
-        self.optimizer = torch.optim.Adam(self.branch.parameters(), lr=train.learning_rate, weight_decay=train.weight_decay)
+        self.optimizer = torch.optim.Adam(
+            self.branch.parameters(), lr=train.learning_rate, weight_decay=train.weight_decay
+        )
         self.epoch = 0
         self.history: list[dict] = []
 
@@ -106,7 +108,9 @@ class Trainer:
         steps = positives.split(per_step)
         for batch in steps:
             scans = batch.reshape(-1)
-            negatives = self._in_batch_negatives(scans, int(round(self.config.negatives_per_positive * len(batch))), generator)
+            negatives = self._in_batch_negatives(
+                scans, int(round(self.config.negatives_per_positive * len(batch))), generator
+            )
             fingerprints = self.branch(self.images[scans])
             first = torch.cat([torch.arange(0, len(scans), 2), negatives[:, 0]])
             second = torch.cat([torch.arange(1, len(scans), 2), negatives[:, 1]])

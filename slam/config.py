@@ -17,7 +17,9 @@ from locnet.config import ModelConfig, RepresentationConfig, TrainConfig, _Secti
 
 class DataConfig(_Section):
     min_points: int = Field(100, description="scans with fewer valid points are bad input")
-    on_bad_frame: Literal["error", "skip"] = Field("error", description="error: stop naming the frame; skip: log and go on")
+    on_bad_frame: Literal["error", "skip"] = Field(
+        "error", description="error: stop naming the frame; skip: log and go on"
+    )
     min_range: float = Field(0.5, description="points closer than this to the sensor are dropped (metres)")
     max_range: float = Field(100.0, description="points farther than this are dropped (metres)")
     topic: str | None = Field(None, description="ROS bags: the PointCloud2 topic (None: the only one in the bag)")
@@ -45,7 +47,9 @@ class OdometryConfig(_Section):
         1.5, gt=1.0, description="a frame this many median frame periods after the previous one: dropped frames"
     )
     min_horizontal_constraint: float = Field(
-        0.02, ge=0.0, description="scans whose surface normals pin some horizontal direction less than this are featureless"
+        0.02,
+        ge=0.0,
+        description="scans whose surface normals pin some horizontal direction less than this are featureless",
     )
     # Odometry jumps: frame-to-frame motion beyond any vehicle's (KISS-ICP lost track), reported as warnings.
     max_speed: float = Field(50.0, gt=0.0, description="odometry faster than this between two frames is a jump (m/s)")
@@ -53,9 +57,14 @@ class OdometryConfig(_Section):
         50.0, gt=0.0, description="... or a velocity change between consecutive frames faster than this (m/s^2; 5 g)"
     )
     max_rotation_rate_deg: float = Field(180.0, gt=0.0, description="... or a rotation faster than this (deg/s)")
-    match_distance: float = Field(1.0, gt=0.0, description="a scan point this far from the previous scan is unmatched (m)")
+    match_distance: float = Field(
+        1.0, gt=0.0, description="a scan point this far from the previous scan is unmatched (m)"
+    )
     max_unmatched_fraction: float = Field(
-        0.5, gt=0.0, le=1.0, description="more unmatched points than this (voxelized; ~0.15 normally): registration failed"
+        0.5,
+        gt=0.0,
+        le=1.0,
+        description="more unmatched points than this (voxelized; ~0.15 normally): registration failed",
     )
 
 
@@ -74,7 +83,9 @@ class LoopConfig(_Section):
     top_k: int = 5
     max_fingerprint_distance: float | None = Field(None, description="None: taken from the weights' calibration")
     max_verifications: int = Field(3, description="candidates ICP-verified per keyframe, nearest fingerprints first")
-    min_loop_interval: int = Field(3, description="after an accepted loop, this many keyframes pass before the next search")
+    min_loop_interval: int = Field(
+        3, description="after an accepted loop, this many keyframes pass before the next search"
+    )
 
 
 class VerificationConfig(_Section):
@@ -86,15 +97,22 @@ class VerificationConfig(_Section):
     icp_iterations: int = 20
     max_correspondence: float = Field(0.5, description="correspondence radius of the final ICP pass and of fitness (m)")
     normal_radius: float = Field(1.5, description="neighbourhood radius of the submap normals (m)")
-    ground_threshold: float = Field(0.2, description="points this close to the dominant horizontal plane are ground (m)")
+    ground_threshold: float = Field(
+        0.2, description="points this close to the dominant horizontal plane are ground (m)"
+    )
     min_fitness: float = Field(0.5, description="share of query points with a correspondence after ICP")
     max_rmse: float = Field(0.3, description="inlier RMSE gate (metres)")
     max_odometry_disagreement: float = Field(
-        0.05, description="loop translation may not disagree with drift-bounded odometry by more than this share of travel"
+        0.05,
+        description="loop translation may not disagree with drift-bounded odometry by more than this share of travel",
     )
     odometry_slack: float = Field(2.0, description="... plus this much (metres)")
-    max_loop_offset: float = Field(10.0, description="a loop's registered offset between the two keyframes may not exceed this (m)")
-    stability_shift: float = Field(1.5, description="ICP is restarted from the result shifted this far in 4 directions (m)")
+    max_loop_offset: float = Field(
+        10.0, description="a loop's registered offset between the two keyframes may not exceed this (m)"
+    )
+    stability_shift: float = Field(
+        1.5, description="ICP is restarted from the result shifted this far in 4 directions (m)"
+    )
     stability_yaw_deg: float = Field(10.0, description="... and turned by +- this (deg)")
     stability_tolerance: float = Field(0.2, description="every restart must end within this of the result (m) ...")
     stability_tolerance_deg: float = Field(1.0, description="... and this (deg)")
@@ -121,16 +139,18 @@ class MapConfig(_Section):
 class RelocConfig(_Section):
     particles: int = 2000
     top_k: int = Field(
-        1, description="fingerprint matches used as a mixture observation (1: the paper's single match; 3 converged "
-        "later in tools/bench_reloc.py)"
+        1,
+        description="fingerprint matches used as a mixture observation (1: the paper's single match; 3 converged "
+        "later in tools/bench_reloc.py)",
     )
     observation_sigma: float = Field(3.0, description="Gaussian of particle distance to the matched keyframe (m)")
     motion_sigma_t: float = Field(0.1, description="odometry translation noise per frame (share of the step + 0.05 m)")
     motion_sigma_yaw_deg: float = 1.0
     initial_sigma: float = Field(3.0, description="global spread: position noise around the keyframes (m)")
     outlier_likelihood: float = Field(
-        0.01, description="likelihood floor, so one wrong match cannot wipe out the truth (0.05 needed ~4 matches in a row "
-        "to converge; ICP and the heading search guard against a wrong place)"
+        0.01,
+        description="likelihood floor, so one wrong match cannot wipe out the truth (0.05 needed ~4 matches in a row "
+        "to converge; ICP and the heading search guard against a wrong place)",
     )
     resample_ess: float = Field(0.5, description="resample when the effective sample size drops below this share")
     injection_share: float = Field(
@@ -146,11 +166,14 @@ class RelocConfig(_Section):
         2.0, description="plausible match distance: this times the 95th percentile of the map's neighbour distances"
     )
     mode_radius: float = Field(
-        8.0, description="the estimate is the dominant mode of the particles: those within this of the heaviest "
-        "cell of a grid of this size (m); a few per cent of the weight elsewhere no longer hide a converged mode"
+        8.0,
+        description="the estimate is the dominant mode of the particles: those within this of the heaviest "
+        "cell of a grid of this size (m); a few per cent of the weight elsewhere no longer hide a converged mode",
     )
     converged_weight: float = Field(0.8, description="convergence needs the mode to hold this share of the weight")
-    converged_spread: float = Field(2.0, description="converged when the mode's weighted position spread is below this (m)")
+    converged_spread: float = Field(
+        2.0, description="converged when the mode's weighted position spread is below this (m)"
+    )
     converged_yaw_spread_deg: float = Field(10.0, description="... and the circular yaw spread below this (deg)")
     min_frames: int = Field(5, description="frames before convergence may be declared")
     heading_search: bool = Field(
@@ -159,38 +182,50 @@ class RelocConfig(_Section):
         "search of the scan against the map plus ICP instead of waiting for travel to reveal it",
     )
     heading_spread: float = Field(
-        8.0, description="the heading search starts once the weighted position spread is below this (m): ICP's wide "
-        "first pass reaches a few metres, and the observations (keyframes metres apart) keep the spread near sigma"
+        8.0,
+        description="the heading search starts once the weighted position spread is below this (m): ICP's wide "
+        "first pass reaches a few metres, and the observations (keyframes metres apart) keep the spread near sigma",
     )
-    heading_min_frames: int = Field(1, description="... for this many consecutive frames (the heading search's own gates guard it)")
+    heading_min_frames: int = Field(
+        1, description="... for this many consecutive frames (the heading search's own gates guard it)"
+    )
     heading_steps: int = Field(36, description="coarse yaws scored by the heading search")
     heading_hypotheses: int = Field(3, description="best coarse yaws refined by ICP; passing ones must agree")
     heading_samples: int = Field(2000, description="scan structure points scored per coarse yaw")
     heading_radius: float = Field(2.0, description="a scored point counts when a map point is within this (m)")
     heading_min_fitness: float = Field(
-        0.45, description="share of the scan's structure points (walls, poles) the heading search's answer must fit (0.3 "
-        "let 3 of 250 starts converge to a wrong place in tools/bench_reloc.py, 0.6 refused true headings in changed scenes)"
+        0.45,
+        description="share of the scan's structure points (walls, poles) the heading search's answer must fit (0.3 "
+        "let 3 of 250 starts converge to a wrong place in tools/bench_reloc.py, 0.6 refused true headings in changed scenes)",
     )
     heading_margin: float = Field(
         1.5, description="... and it must fit this many times the structure share of any other answer it found"
     )
-    icp_voxel: float = Field(0.5, description="voxel size of the scan and of the local map target in ICP against the map (m)")
+    icp_voxel: float = Field(
+        0.5, description="voxel size of the scan and of the local map target in ICP against the map (m)"
+    )
     icp_max_correspondence: float = 1.0
     icp_max_rmse: float = Field(0.4, description="ICP inlier RMSE gate (m)")
     local_map_radius: float = Field(60.0, description="without submaps: ICP uses the map cloud within this radius (m)")
     local_map_keyframes: int = Field(
         8, description="ICP target: the submaps of this many nearest keyframes (0: the voxelized global map cloud)"
     )
-    track_voxel: float = Field(1.0, description="tracking ICP takes the scan voxelized this coarse (m; the target stays at icp_voxel)")
+    track_voxel: float = Field(
+        1.0, description="tracking ICP takes the scan voxelized this coarse (m; the target stays at icp_voxel)"
+    )
     icp_relative_change: float = Field(
-        1e-4, gt=0, description="an ICP pass against the map ends when fitness and RMSE change less than this (relative)"
+        1e-4,
+        gt=0,
+        description="an ICP pass against the map ends when fitness and RMSE change less than this (relative)",
     )
     track_min_fitness: float = Field(0.5, description="tracking ICP fitness below this counts as a failure")
     track_max_jump: float = Field(1.0, description="ICP correction larger than this against odometry is a failure (m)")
     track_fine_correspondence: float | None = Field(
         0.3, description="a passing tracking ICP is refined once more with this correspondence distance (m; None: no)"
     )
-    track_sharpen_iterations: int = Field(5, ge=1, description="... for at most this many ICP iterations (it starts converged)")
+    track_sharpen_iterations: int = Field(
+        5, ge=1, description="... for at most this many ICP iterations (it starts converged)"
+    )
     failures_to_lost: int = Field(3, description="consecutive failures before falling back to global MCL")
     max_odometry_step: float = Field(
         5.0, description="an odometry step longer than this per frame is a jump in the log: odometry restarts (m)"
@@ -200,11 +235,15 @@ class RelocConfig(_Section):
 
 class VizConfig(_Section):
     rerun: str = Field("off", description="off | spawn | save:PATH.rrd | PATH.rrd | connect[:ADDR]")
-    scan_every: int = Field(5, ge=1, description="at most one scan cloud per n frames (trajectories are logged every frame)")
+    scan_every: int = Field(
+        5, ge=1, description="at most one scan cloud per n frames (trajectories are logged every frame)"
+    )
     max_scan_points: int = Field(20000, ge=1, description="scans are strided down to at most this many points")
     map_voxel: float = Field(1.0, gt=0, description="map clouds are voxel-downsampled to this size before logging (m)")
     max_map_points: int = Field(300000, ge=1, description="... then strided down to at most this many points")
-    max_trajectory_vertices: int = Field(1000, ge=2, description="trajectory strips are strided down to this many vertices")
+    max_trajectory_vertices: int = Field(
+        1000, ge=2, description="trajectory strips are strided down to this many vertices"
+    )
     max_particles: int = Field(2000, ge=1, description="particles logged per frame (the heaviest ones)")
     heading_arrows: int = Field(100, ge=0, description="yaw arrows drawn for this many of the heaviest particles")
 
@@ -213,11 +252,17 @@ class EvalConfig(_Section):
     distances: list[float] = Field([2.0, 3.0, 5.0, 10.0], description="p: true match within p metres")
     exclude_window_s: float = Field(30.0, description="pairs closer in time than this are not matched (s)")
     seed: int = Field(0, description="world seed of the simulated evaluation drives (training uses other seeds)")
-    sequences: list[str] = Field(["00", "02", "05", "06", "08"], description="KITTI trajectories evaluated (Tables I, II)")
+    sequences: list[str] = Field(
+        ["00", "02", "05", "06", "08"], description="KITTI trajectories evaluated (Tables I, II)"
+    )
     frame_step: int = Field(5, description="evaluate every n-th scan of each trajectory (keeps the run feasible)")
     methods: list[str] = Field(["locnet", "fast-histogram", "scan-context", "spin-image", "esf"])
-    cross_session_sensor: str = Field("vlp16", description="sensor of the YQ21-like map (session 0) / query (session 1) setting")
-    localization_p: float = Field(3.0, description="a localization is successful when the nearest map scan is within this (m)")
+    cross_session_sensor: str = Field(
+        "vlp16", description="sensor of the YQ21-like map (session 0) / query (session 1) setting"
+    )
+    localization_p: float = Field(
+        3.0, description="a localization is successful when the nearest map scan is within this (m)"
+    )
 
 
 class PipelineConfig(_Section):
@@ -236,7 +281,7 @@ class PipelineConfig(_Section):
     viz: VizConfig = VizConfig()
     eval: EvalConfig = EvalConfig()
 
-    def finalize(self) -> "PipelineConfig":
+    def finalize(self) -> PipelineConfig:
         """Fill derived defaults in one place."""
         if self.odometry.voxel_size is None:
             self.odometry.voxel_size = self.data.max_range / 100.0

@@ -18,7 +18,9 @@ from slam.config import KeyframeConfig
 from slam.types import inv, pose_error, transform_points
 
 
-def cloud_with_normals(points: np.ndarray, normal_radius: float, normals: np.ndarray | None = None) -> o3d.geometry.PointCloud:
+def cloud_with_normals(
+    points: np.ndarray, normal_radius: float, normals: np.ndarray | None = None
+) -> o3d.geometry.PointCloud:
     """An Open3D cloud of ``points`` with the given unit normals (a submap's, kept with its keyframe), or with
     normals estimated from at most 20 neighbours within ``normal_radius`` when None."""
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))

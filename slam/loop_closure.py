@@ -19,7 +19,9 @@ from slam.types import LoopCandidate
 class LoopDetector:
     def __init__(self, config: LoopConfig, suggested_threshold: float | None = None):
         self.config = config
-        threshold = config.max_fingerprint_distance if config.max_fingerprint_distance is not None else suggested_threshold
+        threshold = (
+            config.max_fingerprint_distance if config.max_fingerprint_distance is not None else suggested_threshold
+        )
         self.threshold = np.inf if threshold is None else float(threshold)
         self._fingerprints: list[np.ndarray] = []
         self._travelled: list[float] = []

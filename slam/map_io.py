@@ -31,9 +31,10 @@ import shutil
 import socket
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol, Sequence
+from typing import Protocol
 
 import numpy as np
 import open3d as o3d
@@ -131,7 +132,10 @@ def _merge(cloud: o3d.geometry.PointCloud, parts: list[np.ndarray], voxel: float
 
 
 def frame_poses_from_keyframes(
-    odometry_poses: np.ndarray, keyframe_frames: np.ndarray, keyframe_odometry: np.ndarray, keyframe_optimized: np.ndarray
+    odometry_poses: np.ndarray,
+    keyframe_frames: np.ndarray,
+    keyframe_odometry: np.ndarray,
+    keyframe_optimized: np.ndarray,
 ) -> np.ndarray:
     """Re-anchor each frame's odometry pose to the optimized keyframe before it.
 
@@ -254,7 +258,9 @@ def save_prior_map(
         np.save(tmp / "submaps" / "offsets.npy", np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64))
         np.save(tmp / "submaps" / "points.npy", np.concatenate([kf.submap for kf in keyframes]).astype(np.float32))
         if all(kf.normals is not None for kf in keyframes):
-            np.save(tmp / "submaps" / "normals.npy", np.concatenate([kf.normals for kf in keyframes]).astype(np.float16))
+            np.save(
+                tmp / "submaps" / "normals.npy", np.concatenate([kf.normals for kf in keyframes]).astype(np.float16)
+            )
         ply = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(map_cloud, dtype=np.float64)))
         if not o3d.io.write_point_cloud(str(tmp / "map.ply"), ply):
             raise MapError(f"{tmp / 'map.ply'}: open3d could not write the map cloud")
@@ -379,7 +385,9 @@ def load_prior_map(path: Path | str, expected_weights_sha256: str | None = None,
             weights_sha256=weights,
             _submap_points=np.load(path / "submaps" / "points.npy", mmap_mode="r"),
             _submap_offsets=np.load(path / "submaps" / "offsets.npy"),
-            _submap_normals=np.load(normals, mmap_mode="r") if (normals := path / "submaps" / "normals.npy").is_file() else None,
+            _submap_normals=np.load(normals, mmap_mode="r")
+            if (normals := path / "submaps" / "normals.npy").is_file()
+            else None,
         )
     except (OSError, KeyError, ValueError) as exc:
         raise MapError(f"{path}: unreadable prior map ({exc})") from None

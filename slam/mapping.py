@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
+
 from slam.config import PipelineConfig
 from slam.datasets.base import DriveLog
 from slam.datasets.scans import iter_frames
@@ -219,7 +220,11 @@ class MappingPipeline:
             travelled = self.travelled - self.keyframe_travel[match.id]
             with self._timed("verification"):
                 closure = self.verifier.verify(
-                    candidate, partial(prepared_submap, keyframe.id), partial(prepared_submap, match.id), predicted, travelled
+                    candidate,
+                    partial(prepared_submap, keyframe.id),
+                    partial(prepared_submap, match.id),
+                    predicted,
+                    travelled,
                 )
             closures.append(closure)
             if closure.accepted:
@@ -268,7 +273,9 @@ class MappingPipeline:
             fingerprint_method=self.fingerprinter.method,
             weights_sha256=self.fingerprinter.weights_sha256,
             map_cloud=build_map_cloud(
-                np.stack([kf.pose for kf in self.keyframes]), [kf.submap for kf in self.keyframes], self.config.map.map_voxel
+                np.stack([kf.pose for kf in self.keyframes]),
+                [kf.submap for kf in self.keyframes],
+                self.config.map.map_voxel,
             ),
             creation={
                 "input_path": str(self.log.path),

@@ -47,7 +47,9 @@ def scaled_motion(motion: np.ndarray, fraction: float) -> np.ndarray:
     return out
 
 
-def deskew_scan(points: np.ndarray, times: np.ndarray, motion: np.ndarray, seconds: float, reference: float = 0.0) -> np.ndarray:
+def deskew_scan(
+    points: np.ndarray, times: np.ndarray, motion: np.ndarray, seconds: float, reference: float = 0.0
+) -> np.ndarray:
     """Points fired ``times`` seconds after the stamp, moved into the sensor frame at ``reference`` seconds
     after the stamp (0: the stamp itself).
 
@@ -102,7 +104,11 @@ class Odometry:
 
     def _frame_interval(self) -> float:
         """Seconds between the last two frames (the span of ``last_delta``)."""
-        if len(self._stamps) >= 2 and np.isfinite(self._stamps[-1] - self._stamps[-2]) and self._stamps[-1] > self._stamps[-2]:
+        if (
+            len(self._stamps) >= 2
+            and np.isfinite(self._stamps[-1] - self._stamps[-2])
+            and self._stamps[-1] > self._stamps[-2]
+        ):
             return self._stamps[-1] - self._stamps[-2]
         return self.data_config.frame_period
 

@@ -49,7 +49,9 @@ class ScanContinuity:
         if self.last is not None and len(points):
             last_pose, last_tree = self.last
             sample = points[:: max(1, len(points) // _MATCH_SAMPLES)]
-            distance, _ = last_tree.query(transform_points(inv(last_pose) @ pose, sample), distance_upper_bound=self.config.match_distance)
+            distance, _ = last_tree.query(
+                transform_points(inv(last_pose) @ pose, sample), distance_upper_bound=self.config.match_distance
+            )
             fraction = float(np.mean(np.isinf(distance)))
         self.last = (pose, cKDTree(points)) if len(points) else None
         return fraction
@@ -77,12 +79,19 @@ class OdometryHealth:
             previous, previous_stamp = self.last
             interval = stamp - previous_stamp
             if not interval > 0:
-                self.events["stamp"].append((index, f"stamp {stamp:.3f} s is not after frame {previous}'s {previous_stamp:.3f} s"))
+                self.events["stamp"].append(
+                    (index, f"stamp {stamp:.3f} s is not after frame {previous}'s {previous_stamp:.3f} s")
+                )
             else:
                 self._check_motion(index, interval, pose)
-                if len(self.intervals) >= _MIN_INTERVALS and interval > self.config.stamp_gap_factor * np.median(self.intervals):
+                if len(self.intervals) >= _MIN_INTERVALS and interval > self.config.stamp_gap_factor * np.median(
+                    self.intervals
+                ):
                     self.events["gap"].append(
-                        (index, f"{interval:.2f} s after frame {previous} (median period {np.median(self.intervals):.2f} s)")
+                        (
+                            index,
+                            f"{interval:.2f} s after frame {previous} (median period {np.median(self.intervals):.2f} s)",
+                        )
                     )
                 self.intervals.append(interval)
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(scan)).voxel_down_sample(self.voxel)
@@ -101,10 +110,16 @@ class OdometryHealth:
         velocity = delta[:3, 3] / interval
         rotation = np.degrees(np.arccos(np.clip((np.trace(delta[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))) / interval
         speed = float(np.linalg.norm(velocity))
-        acceleration = 0.0 if self.last_velocity is None else float(np.linalg.norm(velocity - self.last_velocity)) / interval
+        acceleration = (
+            0.0 if self.last_velocity is None else float(np.linalg.norm(velocity - self.last_velocity)) / interval
+        )
         self.last_velocity = velocity
         config = self.config
-        if speed > config.max_speed or acceleration > config.max_acceleration or rotation > config.max_rotation_rate_deg:
+        if (
+            speed > config.max_speed
+            or acceleration > config.max_acceleration
+            or rotation > config.max_rotation_rate_deg
+        ):
             self.jumps.append((index, speed, acceleration, rotation))
 
     def skipped(self, index: int, reason: str) -> None:
@@ -112,7 +127,9 @@ class OdometryHealth:
 
     def warnings(self) -> list[str]:
         out = [f"frame {i} skipped: {reason}" for i, reason in self.events["skipped"]]
-        out += [f"frame {i}: {detail}: dropped frames? odometry may have lost track" for i, detail in self.events["gap"]]
+        out += [
+            f"frame {i}: {detail}: dropped frames? odometry may have lost track" for i, detail in self.events["gap"]
+        ]
         out += [f"frame {i}: {detail}" for i, detail in self.events["stamp"]]
         for frames, rows in _runs(self.featureless):
             worst = min(row[1] for row in rows)

@@ -29,7 +29,9 @@ class PoseGraph:
     def __init__(self, config: GraphConfig):
         self.config = config
         self.prior_noise = gtsam.noiseModel.Diagonal.Sigmas(_sigmas(1e-3, 1e-3))
-        self.odometry_noise = gtsam.noiseModel.Diagonal.Sigmas(_sigmas(config.odometry_sigma_t, config.odometry_sigma_r_deg))
+        self.odometry_noise = gtsam.noiseModel.Diagonal.Sigmas(
+            _sigmas(config.odometry_sigma_t, config.odometry_sigma_r_deg)
+        )
         self.loop_gaussian = gtsam.noiseModel.Diagonal.Sigmas(_sigmas(config.loop_sigma_t, config.loop_sigma_r_deg))
         kernels = {
             "cauchy": gtsam.noiseModel.mEstimator.Cauchy,
@@ -38,7 +40,9 @@ class PoseGraph:
         self.loop_noise = (
             self.loop_gaussian
             if config.robust_kernel == "none"
-            else gtsam.noiseModel.Robust.Create(kernels[config.robust_kernel].Create(config.robust_k), self.loop_gaussian)
+            else gtsam.noiseModel.Robust.Create(
+                kernels[config.robust_kernel].Create(config.robust_k), self.loop_gaussian
+            )
         )
         self.graph = gtsam.NonlinearFactorGraph()  # what the optimizers see
         self.gaussian_graph = gtsam.NonlinearFactorGraph()  # same factors, Gaussian models (g2o, GNC)
@@ -116,7 +120,9 @@ class PoseGraph:
             gnc.setInlierCostThresholds(0.5 * self.config.robust_k**2)
             result = gnc.optimize()
         else:
-            result = gtsam.LevenbergMarquardtOptimizer(self.graph, self.estimate, gtsam.LevenbergMarquardtParams()).optimize()
+            result = gtsam.LevenbergMarquardtOptimizer(
+                self.graph, self.estimate, gtsam.LevenbergMarquardtParams()
+            ).optimize()
         self.estimate = result
         return self.poses()
 

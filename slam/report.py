@@ -55,7 +55,9 @@ def plot_trajectories(
     return _save(fig, path)
 
 
-def plot_pr_curves(path: Path, curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str = "Precision-recall") -> Path:
+def plot_pr_curves(
+    path: Path, curves: dict[str, tuple[np.ndarray, np.ndarray]], title: str = "Precision-recall"
+) -> Path:
     """Precision over recall per method; each curve's F1max point is marked and named in the legend."""
     fig = Figure(figsize=(6.4, 5.2))
     ax = fig.add_subplot()
@@ -89,7 +91,13 @@ def plot_localization_probability(
     fig = Figure(figsize=(6.4, 4.8))
     ax = fig.add_subplot()
     for name, (distances, probability) in curves.items():
-        ax.step(np.asarray(distances, dtype=float), 100.0 * np.asarray(probability, dtype=float), where="post", lw=1.8, label=name)
+        ax.step(
+            np.asarray(distances, dtype=float),
+            100.0 * np.asarray(probability, dtype=float),
+            where="post",
+            lw=1.8,
+            label=name,
+        )
     ax.set_ylim(0, 102)
     ax.set_xlim(left=0)
     ax.set_xlabel("distance travelled (m)")

@@ -28,7 +28,11 @@ def mapping_figures(folder: Path, result, gt_poses: np.ndarray | None, prefix: s
     if gt_poses is not None:
         trajectories = {"ground truth": _anchored(gt_poses), **trajectories}
     by_id = {kf.id: kf.pose for kf in result.keyframes}
-    loops = [(by_id[l.query][:3, 3], by_id[l.match][:3, 3], l.accepted) for l in result.loops if l.query in by_id and l.match in by_id]
+    loops = [
+        (by_id[loop.query][:3, 3], by_id[loop.match][:3, 3], loop.accepted)
+        for loop in result.loops
+        if loop.query in by_id and loop.match in by_id
+    ]
     figure = plot_trajectories(
         Path(folder) / f"{prefix}trajectory.png", trajectories, loops=loops,
         keyframes=np.stack([kf.pose for kf in result.keyframes]), title="Mapping: trajectories and loop closures (top view)",
@@ -86,7 +90,9 @@ def reloc_row(result) -> dict:
         row["converged after (m)"] = round(s["distance_to_convergence_m"], 1)
     row["tracking share"] = f"{100 * s['tracking_share']:.0f} %"
     if "tracking_median_error_m" in s:
-        row["median error (m / heading deg)"] = f"{s['tracking_median_error_m']:.3f} / {s['tracking_median_heading_error_deg']:.2f}"
+        row["median error (m / heading deg)"] = (
+            f"{s['tracking_median_error_m']:.3f} / {s['tracking_median_heading_error_deg']:.2f}"
+        )
         row["< 0.1 m & 0.2 deg"] = f"{100 * s['tracking_share_below_0.1m_0.2deg']:.0f} %"
     if "map_consistent_median_error_m" in s:  # truth through the nearest map keyframe: the map's own drift removed
         row["median error vs map (m / heading deg)"] = (
@@ -105,7 +111,9 @@ def reloc_rows(runs: list[tuple[int, object]]) -> list[dict]:
     return [{"start (route pose)": start, **reloc_row(result)} for start, result in runs]
 
 
-def write_demo_report(out: Path, map_result, reloc_runs, gt_poses, sensor: str, step: int, seconds: dict, rrd: bool) -> Path:
+def write_demo_report(
+    out: Path, map_result, reloc_runs, gt_poses, sensor: str, step: int, seconds: dict, rrd: bool
+) -> Path:
     out = Path(out)
     figures_dir = out / "figures"
     figures_dir.mkdir(parents=True, exist_ok=True)
@@ -122,7 +130,10 @@ def write_demo_report(out: Path, map_result, reloc_runs, gt_poses, sensor: str, 
         reloc_rows(reloc_runs),
     ]
     for start, result in reloc_runs:
-        blocks += [f"### Start at route pose {start}", *reloc_figures(figures_dir, result, prefix=f"reloc_{start:04d}_")]
+        blocks += [
+            f"### Start at route pose {start}",
+            *reloc_figures(figures_dir, result, prefix=f"reloc_{start:04d}_"),
+        ]
     blocks += ["## Time", [{k: f"{v:.0f} s" for k, v in seconds.items()}]]
     if rrd:
         blocks.append("Recordings: `map.rrd`, `relocalize.rrd` (open with `rerun map.rrd`).")

@@ -8,8 +8,8 @@ their threads spin-wait, taking the cores from the others. On the 2-core machine
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Iterator
 
 import torch
 from threadpoolctl import threadpool_limits

@@ -33,10 +33,12 @@ class Frame:
     def __len__(self) -> int:
         return int(self.points.shape[0])
 
-    def subset(self, mask: np.ndarray) -> "Frame":
+    def subset(self, mask: np.ndarray) -> Frame:
         """The same frame restricted to ``mask`` (boolean or index array)."""
         pick = lambda a: None if a is None else a[mask]  # noqa: E731
-        return Frame(self.points[mask], self.stamp, pick(self.intensity), pick(self.ring), pick(self.times), self.source)
+        return Frame(
+            self.points[mask], self.stamp, pick(self.intensity), pick(self.ring), pick(self.times), self.source
+        )
 
 
 @dataclass

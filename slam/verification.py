@@ -34,8 +34,8 @@ stability restarts and every candidate the submap takes part in.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import open3d as o3d
@@ -137,7 +137,9 @@ class LoopVerifier:
             result = reg.registration_icp(
                 source, target, c.max_correspondence, coarse.transformation, self._estimation, criteria
             )
-            score = reg.evaluate_registration(query.structure_cloud, target, c.max_correspondence, result.transformation)
+            score = reg.evaluate_registration(
+                query.structure_cloud, target, c.max_correspondence, result.transformation
+            )
             if best is None or score.fitness > best[1].fitness:
                 best = (result, score, yaw)
             if score.fitness >= c.min_fitness:  # hypotheses come best first: a passing one ends the search
@@ -154,7 +156,9 @@ class LoopVerifier:
         source, coarse_source, target, coarse_target = query.cloud, query.coarse, match.cloud, match.coarse
         # Twice register()'s iterations, so that a start 1.5 m / 10 deg off can reach the basin; the same
         # convergence test (1e-6 instead gave the same verdicts on 113 simulated KITTI candidates, at 1.25x the cost).
-        criteria = reg.ICPConvergenceCriteria(relative_fitness=1e-4, relative_rmse=1e-4, max_iteration=2 * c.icp_iterations)
+        criteria = reg.ICPConvergenceCriteria(
+            relative_fitness=1e-4, relative_rmse=1e-4, max_iteration=2 * c.icp_iterations
+        )
         d, turn = c.stability_shift, np.radians(c.stability_yaw_deg)
         # Shifts in the match frame, yaw about the query's own origin.
         starts = [se2_to_se3(x, y, 0) @ match_T_query for x, y in ((d, 0), (-d, 0), (0, d), (0, -d))]
@@ -162,8 +166,12 @@ class LoopVerifier:
         worst_t = worst_r = 0.0
         for start in starts:
             # The same two passes as register(): wide first so a shifted start can reach the basin.
-            coarse = reg.registration_icp(coarse_source, coarse_target, c.coarse_radius, start, self._estimation, criteria)
-            fine = reg.registration_icp(source, target, c.max_correspondence, coarse.transformation, self._estimation, criteria)
+            coarse = reg.registration_icp(
+                coarse_source, coarse_target, c.coarse_radius, start, self._estimation, criteria
+            )
+            fine = reg.registration_icp(
+                source, target, c.max_correspondence, coarse.transformation, self._estimation, criteria
+            )
             t, r = pose_error(match_T_query, np.array(fine.transformation))
             worst_t, worst_r = max(worst_t, t), max(worst_r, float(np.degrees(r)))
             if worst_t > c.stability_tolerance or worst_r > c.stability_tolerance_deg:
@@ -188,7 +196,13 @@ class LoopVerifier:
         if predicted_offset > allowed + c.max_loop_offset:
             # No registration within max_loop_offset could pass the odometry gate: skip the ICP.
             return LoopClosure(
-                candidate.query, candidate.match, candidate.fingerprint_distance, np.eye(4), 0.0, np.inf, False,
+                candidate.query,
+                candidate.match,
+                candidate.fingerprint_distance,
+                np.eye(4),
+                0.0,
+                np.inf,
+                False,
                 f"odometry puts the places {predicted_offset:.0f} m apart (> {allowed + c.max_loop_offset:.0f} m)",
                 {"travelled": travelled},
             )
@@ -220,5 +234,11 @@ class LoopVerifier:
             rmse=rmse,
             accepted=reason == "accepted",
             reason=reason,
-            extra={"coarse_yaw": yaw, "correction": correction, "travelled": travelled, "instability_m": spread[0], "instability_deg": spread[1]},
+            extra={
+                "coarse_yaw": yaw,
+                "correction": correction,
+                "travelled": travelled,
+                "instability_m": spread[0],
+                "instability_deg": spread[1],
+            },
         )

@@ -66,7 +66,7 @@ class Visualizer:
 
     def close(self) -> None: ...
 
-    def __enter__(self) -> "Visualizer":
+    def __enter__(self) -> Visualizer:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -101,7 +101,9 @@ def default_blueprint(plot_names: list[str] = ()):
         own, shared = own + shared, []
     plots = [rrb.TimeSeriesView(origin=f"plots/{name}", name=name) for name in own]
     if shared:
-        plots.append(rrb.TimeSeriesView(origin="plots", contents=[f"+ plots/{name}" for name in shared], name="other plots"))
+        plots.append(
+            rrb.TimeSeriesView(origin="plots", contents=[f"+ plots/{name}" for name in shared], name="other plots")
+        )
     world = rrb.Spatial3DView(origin="world", name="world")
     if not plots:
         return rrb.Blueprint(world, collapse_panels=False)
@@ -111,7 +113,9 @@ def default_blueprint(plot_names: list[str] = ()):
 class RerunVisualizer(Visualizer):
     """Logs to one rerun recording stream (its own, not the global one, so several can coexist)."""
 
-    def __init__(self, sink: str, target: str | None = None, config: VizConfig | None = None, app_id: str = "locnet-slam"):
+    def __init__(
+        self, sink: str, target: str | None = None, config: VizConfig | None = None, app_id: str = "locnet-slam"
+    ):
         import rerun as rr
 
         self._rr = rr
@@ -230,7 +234,9 @@ class RerunVisualizer(Visualizer):
         relative = weights / weights.max() if len(weights) and weights.max() > 0 else np.zeros(len(weights))
         self.stream.log(
             "world/particles",
-            self._rr.Points3D(positions, colors=_colormap(relative), radii=self._rr.Radius.ui_points(1.5 + 3.0 * relative)),
+            self._rr.Points3D(
+                positions, colors=_colormap(relative), radii=self._rr.Radius.ui_points(1.5 + 3.0 * relative)
+            ),
         )
         arrows = slice(0, self.config.heading_arrows)
         yaw = xy_yaw[arrows, 2]
@@ -270,7 +276,9 @@ def parse_spec(spec: str | None) -> tuple[str, str | None]:
             return sink, target
     if spec.endswith(".rrd"):
         return "save", spec
-    raise VisualizerError(f"bad --rerun value {spec!r}: expected off | spawn | save:PATH.rrd | PATH.rrd | connect[:HOST:PORT]")
+    raise VisualizerError(
+        f"bad --rerun value {spec!r}: expected off | spawn | save:PATH.rrd | PATH.rrd | connect[:HOST:PORT]"
+    )
 
 
 def make_visualizer(spec: str = "off", app_id: str = "locnet-slam", config: VizConfig | None = None) -> Visualizer:

@@ -24,7 +24,11 @@ def _scan(n_rings=8, per_ring=200, seed=0):
     for e in np.radians(np.linspace(5, -20, n_rings)):
         az = np.linspace(0, 2 * np.pi, per_ring, endpoint=False)
         r = rng.uniform(3, 40, per_ring)
-        out.append(np.column_stack([r * np.cos(e) * np.cos(az), r * np.cos(e) * np.sin(az), r * np.sin(e), rng.random(per_ring)]))
+        out.append(
+            np.column_stack(
+                [r * np.cos(e) * np.cos(az), r * np.cos(e) * np.sin(az), r * np.sin(e), rng.random(per_ring)]
+            )
+        )
     return np.concatenate(out).astype(np.float32)
 
 
@@ -111,7 +115,13 @@ def test_bad_frames_error_or_skip(tmp_path):
     scans = [good, np.zeros((0, 3)), np.zeros((500, 3)), np.full((300, 3), np.inf), nan, good * 1000]
     folder = _folder(tmp_path, scans)
     log = open_drive_log(folder)
-    messages = {1: "empty scan", 2: "at the sensor origin", 3: "NaN or infinite", 4: "only 50 of 1600", 5: "only 0 of 1600"}
+    messages = {
+        1: "empty scan",
+        2: "at the sensor origin",
+        3: "NaN or infinite",
+        4: "only 50 of 1600",
+        5: "only 0 of 1600",
+    }
     for index, message in messages.items():
         with pytest.raises(BadFrameError, match=f"{index:04d}.npy \\(frame {index}\\): .*{message}"):
             log[index]
@@ -170,7 +180,9 @@ finite = st.floats(-80, 80, allow_nan=False, width=32)
 
 
 @settings(max_examples=20, deadline=None)
-@given(arrays(np.float32, st.tuples(st.integers(1, 300), st.just(4)), elements=finite), st.sampled_from([".bin", ".npy"]))
+@given(
+    arrays(np.float32, st.tuples(st.integers(1, 300), st.just(4)), elements=finite), st.sampled_from([".bin", ".npy"])
+)
 def test_valid_arrays_read_back_identically(tmp_path_factory, scan, suffix):
     folder = tmp_path_factory.mktemp("prop")
     scan.tofile(folder / f"0{suffix}") if suffix == ".bin" else np.save(folder / f"0{suffix}", scan)

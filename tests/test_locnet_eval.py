@@ -8,13 +8,15 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from slam.sim.routes import bounded_grade, consistent_heights, load_route, road_attitude
-from slam.sim.world import World
 from slam.sim.sensors import SensorProfile
 from slam.sim.simulate import DriveSimulator
+from slam.sim.world import World
 from slam.types import transform_points
 
 KITTI = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti"
-needs_kitti = pytest.mark.skipif(not (KITTI / "poses" / "02.txt").is_file(), reason=f"shared KITTI poses not found at {KITTI}")
+needs_kitti = pytest.mark.skipif(
+    not (KITTI / "poses" / "02.txt").is_file(), reason=f"shared KITTI poses not found at {KITTI}"
+)
 # Noise-free and coarse: the test compares geometry, and keeps raycasting cheap.
 SENSOR = SensorProfile("test32", tuple(np.linspace(2.0, -24.9, 32)), azimuth_steps=720, max_range=60.0,
                        range_noise=0.0, dropout=0.0, faint_dropout=0.0)  # fmt: skip
@@ -52,7 +54,9 @@ def test_a_revisit_sees_the_same_world(route, first, later):
     a, b = (transform_points(simulator.poses[i], f.points) for i, f in zip((first, later), scans))
     close = np.linalg.norm(b - simulator.poses[later, :3, 3], axis=1) < 30.0
     gap, _ = cKDTree(a).query(b[close])
-    assert np.median(gap) < 0.3, f"{route} {first}/{later}: the same place, median world-frame gap {np.median(gap):.2f} m"
+    assert np.median(gap) < 0.3, (
+        f"{route} {first}/{later}: the same place, median world-frame gap {np.median(gap):.2f} m"
+    )
 
 
 def test_bounded_grade_takes_out_a_climb_made_while_standing():

@@ -59,7 +59,9 @@ def synthetic_set(n_places: int = 60, sessions: int = 2) -> TrainingSet:
             positions.append([4.0 * k + session * 0.5, 0.0, 0.0])
             stamps.append(float(k))
             logs.append(session)
-    return TrainingSet(np.array(images), np.array(positions), np.array(stamps), np.array(["w"] * len(logs)), np.array(logs))
+    return TrainingSet(
+        np.array(images), np.array(positions), np.array(stamps), np.array(["w"] * len(logs)), np.array(logs)
+    )
 
 
 def train_tiny(tmp_path, name, epochs=2, seed=0):

@@ -28,7 +28,11 @@ def make_map_inputs(seed: int = 0, keyframes: int = 6, frames_per_keyframe: int 
         submap = rng.uniform(-10, 10, size=(200 + 10 * i, 3))
         normals = rng.normal(size=submap.shape)
         normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-        kfs.append(Keyframe(i, i * frames_per_keyframe, 0.1 * i * frames_per_keyframe, pose, rng.normal(size=8), submap, normals))
+        kfs.append(
+            Keyframe(
+                i, i * frames_per_keyframe, 0.1 * i * frames_per_keyframe, pose, rng.normal(size=8), submap, normals
+            )
+        )
     graph.add_loop(keyframes - 1, 0, se2_to_se3(10.0, 0.5, 0.25))
     graph.optimize()
     for kf in kfs:
@@ -71,7 +75,9 @@ def test_round_trip_writes_every_file(tmp_path):
     assert prior.map_cloud.shape[1] == 3 and 0 < len(prior.map_cloud) <= sum(len(kf.submap) for kf in kfs)
     assert [(lp["query_frame"], lp["match_frame"]) for lp in prior.loops] == [(15, 0)]
     assert prior.loops[0]["fitness"] == pytest.approx(0.81)
-    np.testing.assert_allclose(prior.frame_poses, inputs["frame_poses"], atol=1e-6)  # KITTI text keeps 9 significant digits
+    np.testing.assert_allclose(
+        prior.frame_poses, inputs["frame_poses"], atol=1e-6
+    )  # KITTI text keeps 9 significant digits
     tum = np.loadtxt(path / "poses_tum.txt")
     assert tum.shape == (len(inputs["frame_poses"]), 8)
     manifest = prior.manifest

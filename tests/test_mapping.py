@@ -28,7 +28,10 @@ MAP_FILES = {
 
 def block_route(path: Path, width: float = 36.0, height: float = 24.0, corner: float = 6.0, laps: float = 1.3) -> Path:
     """A TUM trajectory once around a rounded block and some way around again (the revisit)."""
-    arc = lambda cx, cy, a0: [(cx + corner * np.cos(a0 + a), cy + corner * np.sin(a0 + a)) for a in np.linspace(0, np.pi / 2, 12)]  # noqa: E731
+
+    def arc(cx, cy, a0):
+        return [(cx + corner * np.cos(a0 + a), cy + corner * np.sin(a0 + a)) for a in np.linspace(0, np.pi / 2, 12)]
+
     polyline = np.array(
         arc(width - corner, corner, -np.pi / 2) + arc(width - corner, height - corner, 0)
         + arc(corner, height - corner, np.pi / 2) + arc(corner, corner, np.pi)
@@ -49,7 +52,9 @@ def drive(tmp_path_factory) -> Path:
     route = block_route(folder / "block.tum")
     # The first 30 frames only: loop precision and ATE are the bench's job (tools/bench_mapping.py); this
     # checks the format. (KISS-ICP drifts badly in the sparse world around this custom route.)
-    return simulate_drive(str(route), "vlp16", 0, folder / "log", FrameRange.parse("0:30"), seed=3, progress=False, frame_spacing=1.5)
+    return simulate_drive(
+        str(route), "vlp16", 0, folder / "log", FrameRange.parse("0:30"), seed=3, progress=False, frame_spacing=1.5
+    )
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +94,9 @@ def test_cli_writes_a_map_and_refuses_foreign_folders(drive, tmp_path):
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("keep me")
-    refused = runner.invoke(app, ["map", str(drive), "--out", str(foreign), "--method", "fast-histogram", "--overwrite"])
+    refused = runner.invoke(
+        app, ["map", str(drive), "--out", str(foreign), "--method", "fast-histogram", "--overwrite"]
+    )
     assert refused.exit_code != 0 and "not a prior map" in refused.output
     assert (foreign / "notes.txt").read_text() == "keep me"
 
@@ -100,7 +107,9 @@ def test_odometry_poses_refer_to_the_scan_stamp(tmp_path):
     relative pose of two keyframes ~1 m off, and every loop closed on such poses with it."""
     config = load_config()
     corner = FrameRange.parse("190:240:2")  # the town's first 90 deg corner at 20 m/s: the shift is 2 m
-    log = open_drive_log(simulate_drive("town", "vlp16", 0, tmp_path / "log", corner, seed=0, progress=False), config.data)
+    log = open_drive_log(
+        simulate_drive("town", "vlp16", 0, tmp_path / "log", corner, seed=0, progress=False), config.data
+    )
     odometry = Odometry(config.odometry, config.data)
     poses = np.stack([odometry.register_frame(log[i]) for i in range(len(log))])
     gt = log.gt_poses

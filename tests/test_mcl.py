@@ -12,7 +12,12 @@ LOOP = 1200.0  # metres: a 400 x 200 m block
 def on_loop(s: float) -> np.ndarray:
     """(x, y, yaw) at arc length s along the block, driven counter-clockwise."""
     s = s % LOOP
-    for length, start, heading in ((400, (0, 0), 0.0), (200, (400, 0), np.pi / 2), (400, (400, 200), np.pi), (200, (0, 200), -np.pi / 2)):
+    for length, start, heading in (
+        (400, (0, 0), 0.0),
+        (200, (400, 0), np.pi / 2),
+        (400, (400, 200), np.pi),
+        (200, (0, 200), -np.pi / 2),
+    ):
         if s < length:
             return np.array([start[0] + s * np.cos(heading), start[1] + s * np.sin(heading), heading])
         s -= length

@@ -114,4 +114,3 @@ def test_tracking_errors_count_heading_not_pitch_and_roll():
     position, heading = tracking_errors(truth, tilted)
     np.testing.assert_allclose(position, [0.0, 0.0, 0.0, 0.05], atol=1e-12)
     np.testing.assert_allclose(heading, [0.0, 0.3, 0.1, 0.0], atol=0.02)  # the tilt leaks ~0.002 deg into yaw
-

@@ -64,7 +64,9 @@ def test_loop_reduces_drift_and_false_loop_does_not_wreck_it(optimizer):
     closed.add_loop(20, 0, np.eye(4))
     closed.update(loop_added=True)
     error_false = position_rmse(closed.optimize(), truth)
-    assert error_false < 0.3 * error_open, f"false loop wrecked the graph: {error_false:.2f} m vs open {error_open:.2f} m"
+    assert error_false < 0.3 * error_open, (
+        f"false loop wrecked the graph: {error_false:.2f} m vs open {error_open:.2f} m"
+    )
 
 
 def test_g2o_round_trip(tmp_path):

@@ -131,7 +131,9 @@ def test_relocalizer_converges_tracks_and_refuses_unknown_places(kitti_scan):
     """One real scan as the whole 'map': keyframes along a street, each with a distinct fingerprint."""
     import open3d as o3d
 
-    map_cloud = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(kitti_scan)).voxel_down_sample(0.2).points)
+    map_cloud = np.asarray(
+        o3d.geometry.PointCloud(o3d.utility.Vector3dVector(kitti_scan)).voxel_down_sample(0.2).points
+    )
     xs = np.arange(-20.0, 21.0, 2.0)
     keyframes = np.stack([se2_to_se3(x, 0.0, 0.0) for x in xs])
     fingerprints = np.column_stack([xs, np.zeros_like(xs)])  # a fingerprint that encodes x: a perfect matcher

@@ -49,11 +49,19 @@ def test_every_plot_writes_a_real_png(tmp_path, loop_drive):
     recall = np.linspace(0, 1, 40)
     distances = np.arange(0, 50.0)
     figures = {
-        plot_trajectories(tmp_path / "a" / "traj.png", {"ground_truth": truth, "odometry": odometry}, loops, truth[::10]): 7.5,
-        plot_pr_curves(tmp_path / "pr.png", {"LocNet": (1 - 0.4 * recall**2, recall), "ESF": (1 - 0.7 * recall, recall)}): 6.4,
+        plot_trajectories(
+            tmp_path / "a" / "traj.png", {"ground_truth": truth, "odometry": odometry}, loops, truth[::10]
+        ): 7.5,
+        plot_pr_curves(
+            tmp_path / "pr.png", {"LocNet": (1 - 0.4 * recall**2, recall), "ESF": (1 - 0.7 * recall, recall)}
+        ): 6.4,
         plot_localization_probability(tmp_path / "prob.png", {"LocNet": (distances, 1 - np.exp(-distances / 6))}): 6.4,
-        plot_error_histograms(tmp_path / "err.png", np.abs(rng.normal(0, 0.05, 300)), np.abs(rng.normal(0, 0.1, 300))): 11.0,
-        plot_time_series(tmp_path / "ts.png", {"position": (np.arange(50), np.exp(-np.arange(50) / 8))}, "frame", "error (m)"): 8.0,
+        plot_error_histograms(
+            tmp_path / "err.png", np.abs(rng.normal(0, 0.05, 300)), np.abs(rng.normal(0, 0.1, 300))
+        ): 11.0,
+        plot_time_series(
+            tmp_path / "ts.png", {"position": (np.arange(50), np.exp(-np.arange(50) / 8))}, "frame", "error (m)"
+        ): 8.0,
     }
     for path, width_inches in figures.items():
         _check_png(path, int(0.9 * width_inches * DPI))
@@ -92,7 +100,7 @@ def test_write_report_links_existing_figures(tmp_path, loop_drive):
     truth, odometry, loops = loop_drive
     folder = tmp_path / "run"
     traj = plot_trajectories(folder / "figures" / "trajectory.png", {"ground_truth": truth}, loops)
-    pr = plot_pr_curves(folder / "pr.png", {"LocNet": (np.array([1.0, 0.5]), np.array([0.2, 0.9]))})
+    plot_pr_curves(folder / "pr.png", {"LocNet": (np.array([1.0, 0.5]), np.array([0.2, 0.9]))})
     report = write_report(
         folder,
         "Mapping run",

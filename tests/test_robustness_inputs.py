@@ -213,7 +213,10 @@ def test_damaged_maps_are_refused_by_relocalize_and_view(log, locnet_map, tmp_pa
         (damaged("missing_file", lambda f: (f / "submaps" / "points.npy").unlink()), "points.npy", "missing"),
     ]  # fmt: skip
     for folder, name, message in cases:
-        for args in (("relocalize", log, "--map", folder, "--out", tmp_path / "r"), ("view", folder, "--rerun", f"save:{tmp_path / 'v.rrd'}")):
+        for args in (
+            ("relocalize", log, "--map", folder, "--out", tmp_path / "r"),
+            ("view", folder, "--rerun", f"save:{tmp_path / 'v.rrd'}"),
+        ):
             line = assert_clean_failure(invoke(*args), str(folder), name)
             assert message in line
         assert not (tmp_path / "r").exists()
@@ -253,11 +256,15 @@ def test_bad_training_scan_stops_or_is_skipped_and_reported(log, tmp_path):
 
     for run in ("first", "cached"):  # the second run reuses the representation cache the first one wrote
         out = tmp_path / f"{run}.pt"
-        skipped = invoke("train", "--data", bad, "--out", out, "--cache", cache, "--set", "data.on_bad_frame=skip", *tiny)
+        skipped = invoke(
+            "train", "--data", bad, "--out", out, "--cache", cache, "--set", "data.on_bad_frame=skip", *tiny
+        )
         assert skipped.exit_code == 0, skipped.output
         assert f"{FRAMES - 1} scans" in skipped.output
         warnings = [line for line in skipped.output.splitlines() if line.startswith("warning:")]
-        assert len(warnings) == 1 and f"frame {BAD} skipped" in warnings[0] and f"{BAD:06d}.bin" in warnings[0], skipped.output
+        assert len(warnings) == 1 and f"frame {BAD} skipped" in warnings[0] and f"{BAD:06d}.bin" in warnings[0], (
+            skipped.output
+        )
         assert load_checkpoint(out).epoch == 1
 
     # a cache holding a skipped frame does not let an error-mode run through

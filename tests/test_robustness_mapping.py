@@ -74,7 +74,9 @@ def test_featureless_stretch_and_dropped_frames_are_reported(town_log, tmp_path)
 
     assert result.frames == 31 and len(result.poses) == 31  # the run went on to the end
     featureless = [w for w in result.warnings if "featureless" in w]
-    assert featureless == [w for w in featureless if w.startswith("frames 10-13:")] and len(featureless) == 1, result.warnings
+    assert featureless == [w for w in featureless if w.startswith("frames 10-13:")] and len(featureless) == 1, (
+        result.warnings
+    )
     gaps = [w for w in result.warnings if "dropped frames" in w]
     assert len(gaps) == 1 and gaps[0].startswith("frame 22: 0.60 s after frame 21"), result.warnings
     # The odometry did lose track at both troubles (it lags on the featureless scans, then catches up): jump

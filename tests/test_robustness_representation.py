@@ -41,7 +41,9 @@ def test_image_shape_and_row_sums(scan):
 def test_point_order_does_not_matter(scan, seed):
     points, ring = scan
     order = np.random.default_rng(seed).permutation(len(points))
-    np.testing.assert_array_equal(ring_histograms(points, ring, CONFIG), ring_histograms(points[order], ring[order], CONFIG))
+    np.testing.assert_array_equal(
+        ring_histograms(points, ring, CONFIG), ring_histograms(points[order], ring[order], CONFIG)
+    )
 
 
 @settings(max_examples=60, deadline=None)
@@ -67,4 +69,6 @@ def test_points_outside_the_image_change_nothing(scan, seed):
     low = np.column_stack([rng.uniform(-10, 10, (20, 2)), rng.uniform(-9, CONFIG.z_min - 0.01, 20)])
     more_points = np.vstack([points, extra, low])
     more_ring = np.concatenate([ring, extra_ring, rng.integers(0, CONFIG.rings, 20)])
-    np.testing.assert_array_equal(ring_histograms(points, ring, CONFIG), ring_histograms(more_points, more_ring, CONFIG))
+    np.testing.assert_array_equal(
+        ring_histograms(points, ring, CONFIG), ring_histograms(more_points, more_ring, CONFIG)
+    )

@@ -30,12 +30,14 @@ def _cloud_msg(store, seed, stamp_ns, big_endian=False):
     """x y z intensity ring time with padding between fields and at the end of each point (point_step 32)."""
     xyz, ring = _points(seed)
     e = ">" if big_endian else "<"
-    dtype = np.dtype({
-        "names": ["x", "y", "z", "intensity", "ring", "time"],
-        "formats": [e + "f4", e + "f4", e + "f4", e + "f4", e + "u2", e + "f4"],
-        "offsets": [0, 4, 8, 16, 20, 24],
-        "itemsize": 32,
-    })
+    dtype = np.dtype(
+        {
+            "names": ["x", "y", "z", "intensity", "ring", "time"],
+            "formats": [e + "f4", e + "f4", e + "f4", e + "f4", e + "u2", e + "f4"],
+            "offsets": [0, 4, 8, 16, 20, 24],
+            "itemsize": 32,
+        }
+    )
     cloud = np.zeros(len(xyz), dtype=dtype)
     for i, c in enumerate("xyz"):
         cloud[c] = xyz[:, i]
@@ -52,8 +54,14 @@ def _cloud_msg(store, seed, stamp_ns, big_endian=False):
     seq = {"seq": 0} if "seq" in Header.__dataclass_fields__ else {}  # ROS 1 headers count messages
     return store.types[CLOUD](
         header=Header(stamp=Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9), frame_id="velodyne", **seq),
-        height=1, width=len(xyz), fields=fields, is_bigendian=big_endian, point_step=32,
-        row_step=32 * len(xyz), data=cloud.view(np.uint8), is_dense=False,
+        height=1,
+        width=len(xyz),
+        fields=fields,
+        is_bigendian=big_endian,
+        point_step=32,
+        row_step=32 * len(xyz),
+        data=cloud.view(np.uint8),
+        is_dense=False,
     )
 
 
@@ -71,7 +79,10 @@ def _write(kind, path, topics=("/points",), big_endian=False):
         writer = Writer2(path, version=9, storage_plugin=plugin)
         serialize = store.serialize_cdr
     with writer:
-        connections = [writer.add_connection(t, CLOUD if t != "/chatter" else "std_msgs/msg/String", typestore=store) for t in topics]
+        connections = [
+            writer.add_connection(t, CLOUD if t != "/chatter" else "std_msgs/msg/String", typestore=store)
+            for t in topics
+        ]
         for k, stamp in enumerate(STAMPS):
             for topic, connection in zip(topics, connections):
                 if topic == "/chatter":
@@ -119,7 +130,9 @@ def test_topic_choice_and_errors(tmp_path):
     with pytest.raises(DataError, match="no PointCloud2 topic '/top'"):
         open_drive_log(path, DataConfig(topic="/top"))
     chatter = _write("sqlite3", tmp_path / "chat", topics=("/chatter",))
-    with pytest.raises(DataError, match=r"chat: no sensor_msgs/PointCloud2 topic; topics: /chatter \(std_msgs/msg/String\)"):
+    with pytest.raises(
+        DataError, match=r"chat: no sensor_msgs/PointCloud2 topic; topics: /chatter \(std_msgs/msg/String\)"
+    ):
         open_drive_log(chatter)
 
 

@@ -35,7 +35,11 @@ def test_same_seed_gives_identical_scans_and_another_seed_differs(town):
     a = DriveSimulator(town.poses[:40], "vlp16", 0, seed=5).scan(20)
     b = DriveSimulator(town.poses[:40], "vlp16", 0, seed=5).scan(20)
     c = DriveSimulator(town.poses[:40], "vlp16", 0, seed=6).scan(20)
-    assert np.array_equal(a.points, b.points) and np.array_equal(a.intensity, b.intensity) and np.array_equal(a.ring, b.ring)
+    assert (
+        np.array_equal(a.points, b.points)
+        and np.array_equal(a.intensity, b.intensity)
+        and np.array_equal(a.ring, b.ring)
+    )
     assert len(a) > 10000
     assert len(a) != len(c) or not np.allclose(a.points, c.points)
 

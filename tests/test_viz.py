@@ -102,8 +102,14 @@ def test_saved_recording_has_the_documented_entities(tmp_path):
                 kind = batch.column("ViewBlueprint:class_identifier").to_pylist()[-1][0]
                 views.add((kind, batch.column("ViewBlueprint:space_origin").to_pylist()[-1][0]))
         layouts.append(views)
-    assert {("3D", "world"), ("TimeSeries", "plots/fingerprint_distance"), ("TimeSeries", "plots/error/position")} in layouts
-    timelines = {name for chunk in reader.stream() if chunk.entity_path == "/world/scan" for name in chunk.timeline_names}
+    assert {
+        ("3D", "world"),
+        ("TimeSeries", "plots/fingerprint_distance"),
+        ("TimeSeries", "plots/error/position"),
+    } in layouts
+    timelines = {
+        name for chunk in reader.stream() if chunk.entity_path == "/world/scan" for name in chunk.timeline_names
+    }
     assert {"frame", "time"} <= timelines
 
 

@@ -26,10 +26,10 @@ import os
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 from rich.console import Console
@@ -166,7 +166,9 @@ def verification_inputs(result: MappingResult, count: int, verifier: LoopVerifie
     return inputs, f"{real} candidates of the run + {len(pairs) - real} neighbouring keyframe pairs"
 
 
-def isam2_updates(keyframe_poses: np.ndarray, config: PipelineConfig, loop_every: int = 20) -> tuple[np.ndarray, np.ndarray]:
+def isam2_updates(
+    keyframe_poses: np.ndarray, config: PipelineConfig, loop_every: int = 20
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-keyframe iSAM2 update times (ms) replaying the keyframes, without and with a loop factor (a loop to
     the keyframe 10 back every ``loop_every``, at its odometry relative pose)."""
     graph = PoseGraph(config.graph)
@@ -185,17 +187,26 @@ def isam2_updates(keyframe_poses: np.ndarray, config: PipelineConfig, loop_every
 def mcl_and_query(prior, reloc_fingerprints: np.ndarray, deltas: list, config: PipelineConfig):
     """Per-frame times (ms) of the kd-tree match and of the MCL update (predict + weight + resample)."""
     # The keyframe submaps as ICP targets, as `relocalize` uses them.
-    relocalizer = Relocalizer(prior.keyframe_poses, prior.fingerprints, prior.map_cloud, config.reloc, submap_source(prior))
+    relocalizer = Relocalizer(
+        prior.keyframe_poses, prior.fingerprints, prior.map_cloud, config.reloc, submap_source(prior)
+    )
     query_ms, matches = timings_ms(relocalizer.match, [(f,) for f in reloc_fingerprints])
-    steps = [(None if i == 0 else (d[0, 3], d[1, 3], yaw_of(d)), observed) for i, (d, (observed, _)) in enumerate(zip(deltas, matches))]
+    steps = [
+        (None if i == 0 else (d[0, 3], d[1, 3], yaw_of(d)), observed)
+        for i, (d, (observed, _)) in enumerate(zip(deltas, matches))
+    ]
     mcl_ms, _ = timings_ms(relocalizer.filter.step, steps)
     return query_ms, mcl_ms, relocalizer
 
 
-def tracking_ms(relocalizer: Relocalizer, log, odometry_poses: np.ndarray, start_pose: np.ndarray, count: int, config) -> np.ndarray:
+def tracking_ms(
+    relocalizer: Relocalizer, log, odometry_poses: np.ndarray, start_pose: np.ndarray, count: int, config
+) -> np.ndarray:
     """Per-frame ICP tracking against the map (its keyframe submaps), replaying the mapping log (the map's own frame)."""
     tracker = PoseTracker(relocalizer.registration, config.reloc, start_pose)
-    inputs = [(log[i].points, inv(odometry_poses[i - 1]) @ odometry_poses[i]) for i in range(1, min(count + 1, len(log)))]
+    inputs = [
+        (log[i].points, inv(odometry_poses[i - 1]) @ odometry_poses[i]) for i in range(1, min(count + 1, len(log)))
+    ]
     ms, _ = timings_ms(tracker.track, inputs)
     return ms
 
@@ -207,7 +218,9 @@ def stage_section(mode: Mode, config, fingerprinter, log, reloc_log, out_dir: Pa
     kiss = odometry_only_timed(log, config, odometry_ms)
     kiss_median, _ = median_p95(np.array(odometry_ms))
 
-    images_ms, images = timings_ms(lambda frame: frame_representation(frame, fingerprinter.representation), (log[i] for i in range(len(log))))
+    images_ms, images = timings_ms(
+        lambda frame: frame_representation(frame, fingerprinter.representation), (log[i] for i in range(len(log)))
+    )
     inference_ms, fingerprints = timings_ms(lambda image: fingerprinter.batch_representations(image[None])[0], images)
 
     map_dir = out_dir / "map"
@@ -244,7 +257,11 @@ def stage_section(mode: Mode, config, fingerprinter, log, reloc_log, out_dir: Pa
     rows = [
         ("KISS-ICP frame (baseline)", "every frame", np.array(odometry_ms)),
         ("representation (ring histograms)", "every keyframe / reloc frame", images_ms),
-        (f"fingerprint inference (LocNet, {fingerprinter.dim}-d, 1 scan)", "every keyframe / reloc frame", inference_ms),
+        (
+            f"fingerprint inference (LocNet, {fingerprinter.dim}-d, 1 scan)",
+            "every keyframe / reloc frame",
+            inference_ms,
+        ),
         ("kd-tree query", "every reloc frame, keyframe", query_ms),
         ("loop verification (per candidate)", "keyframes with candidates", verify_ms),
         ("iSAM2 update", "every keyframe", isam_ms),
@@ -257,7 +274,15 @@ def stage_section(mode: Mode, config, fingerprinter, log, reloc_log, out_dir: Pa
             stages.add(name, runs, 0, "-", "-", "-", "-")
             continue
         median, p95 = median_p95(ms)
-        stages.add(name, runs, len(ms), f"{median:.2f}", f"{p95:.2f}", f"{median / kiss_median:.2f}", f"{median / SENSOR_PERIOD_MS:.2f}")
+        stages.add(
+            name,
+            runs,
+            len(ms),
+            f"{median:.2f}",
+            f"{p95:.2f}",
+            f"{median / kiss_median:.2f}",
+            f"{median / SENSOR_PERIOD_MS:.2f}",
+        )
 
     end_to_end = Section(
         "End to end",
@@ -279,7 +304,16 @@ def stage_section(mode: Mode, config, fingerprinter, log, reloc_log, out_dir: Pa
         "locnet-slam relocalize (session 1)", len(reloc_log), f"{reloc_hz:.1f}", f"{reloc_hz / 10:.2f}", f"{reloc_rss:.0f}",
         f"{verdict}, tracking share {100 * summary['tracking_share']:.0f} %",
     )  # fmt: skip
-    return stages, end_to_end, {"mapping": mapping, "kiss": kiss, "fingerprints": np.stack(fingerprints), "reloc_fingerprints": reloc_fingerprints}
+    return (
+        stages,
+        end_to_end,
+        {
+            "mapping": mapping,
+            "kiss": kiss,
+            "fingerprints": np.stack(fingerprints),
+            "reloc_fingerprints": reloc_fingerprints,
+        },
+    )
 
 
 def odometry_only_timed(log, config, per_frame_ms: list) -> dict:
@@ -381,7 +415,16 @@ def index_scaling(real: np.ndarray, sizes, queries: np.ndarray, k: int = 3, seed
     rng = np.random.default_rng(seed)
     section = Section(
         f"Fingerprint index scaling ({real.shape[1]}-d, k={k}, single queries)",
-        ["fingerprints", "backend", "build s", "memory MiB", "query median us", "query p95 us", "query / brute force", "recall@1"],
+        [
+            "fingerprints",
+            "backend",
+            "build s",
+            "memory MiB",
+            "query median us",
+            "query p95 us",
+            "query / brute force",
+            "recall@1",
+        ],
         note=f"{note}. Fingerprints: real LocNet fingerprints of the simulated log, tiled and jittered; memory: the "
         "serialized index (data included; brute force: the float32 array).",
     )
@@ -396,7 +439,7 @@ def index_scaling(real: np.ndarray, sizes, queries: np.ndarray, k: int = 3, seed
             started = time.perf_counter()
             index = build(data)
             build_s, memory = time.perf_counter() - started, index_mib(index)
-            ms, results = timings_ms(lambda q: _nearest(index, q, k), list(jittered))
+            ms, results = timings_ms(partial(_nearest, index, k=k), list(jittered))
             top1 = np.array([r[0] for r in results])
             exact = top1 if exact is None else exact
             median, p95 = median_p95(1e3 * ms)
@@ -427,9 +470,15 @@ def route_scaling(log, lengths, config, fingerprinter, full: MappingResult) -> S
     )
     for stage in stages + ["total"]:
         seconds = [r.seconds if stage == "total" else r.timings.get(stage, 0.0) for r in results.values()]
-        exponent = np.log(seconds[-1] / seconds[0]) / np.log(last / first) if seconds[0] > 0 and seconds[-1] > 0 else float("nan")
+        exponent = (
+            np.log(seconds[-1] / seconds[0]) / np.log(last / first)
+            if seconds[0] > 0 and seconds[-1] > 0
+            else float("nan")
+        )
         section.add(stage, *(f"{s:.2f}" for s in seconds), f"{exponent:.2f}")
-    section.add("keyframes / loops proposed", *(f"{len(r.keyframes)} / {r.loops_proposed}" for r in results.values()), "")
+    section.add(
+        "keyframes / loops proposed", *(f"{len(r.keyframes)} / {r.loops_proposed}" for r in results.values()), ""
+    )
     return section
 
 
@@ -451,7 +500,16 @@ def peers_section(log, mapping: MappingResult, kiss: dict) -> Section:
         precision = f"{true_loops / loops:.2f}" if loops else "-"
         loops_cell = "-" if loops is None else loops
         true_cell = "-" if true_loops is None else true_loops
-        section.add(name, f"{ate_m:.2f}", f"{ate_m / ours['ate']:.2f}", loops_cell, true_cell, precision, f"{hz:.1f}", f"{hz / ours['hz']:.2f}")
+        section.add(
+            name,
+            f"{ate_m:.2f}",
+            f"{ate_m / ours['ate']:.2f}",
+            loops_cell,
+            true_cell,
+            precision,
+            f"{hz:.1f}",
+            f"{hz / ours['hz']:.2f}",
+        )
 
     add("locnet-slam (ours)", ate, accepted, true, mapping.hz)
     add("KISS-ICP 1.3 odometry", trajectory_figures(log.gt_poses, kiss["poses"])[0], None, None, kiss["hz"])
@@ -495,7 +553,9 @@ def run(quick: bool = False, out: Path | None = None, console: Console | None = 
         sections += [stages, end_to_end]
         console.print(stages.rich(), end_to_end.rich(), f"[dim]{load_average()}[/]")
     console.print("index scaling ...")
-    sections.append(index_scaling(shared["fingerprints"], mode.index_sizes, shared["reloc_fingerprints"], k=config.reloc.top_k))
+    sections.append(
+        index_scaling(shared["fingerprints"], mode.index_sizes, shared["reloc_fingerprints"], k=config.reloc.top_k)
+    )
     console.print(sections[-1].rich(), f"[dim]{load_average()}[/]")
     console.print("mapping versus route length ...")
     sections.append(route_scaling(log, mode.lengths, config, fingerprinter, shared["mapping"]))
@@ -518,7 +578,9 @@ def run(quick: bool = False, out: Path | None = None, console: Console | None = 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="short logs and index sizes up to 1e5 (~3 min cached)")
-    parser.add_argument("--out", type=Path, default=None, help="Markdown report (default tools/output/bench[_quick].md)")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="Markdown report (default tools/output/bench[_quick].md)"
+    )
     args = parser.parse_args(argv)
     run(args.quick, args.out)
 

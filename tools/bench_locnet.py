@@ -63,14 +63,18 @@ def main() -> None:
     images = np.stack([ring_histograms(p, r) for p, r in scans] * 26)[:256]
     single = best_ms(lambda: fingerprinter.batch_representations(images[:1]), repeat=5)
     batched = best_ms(lambda: fingerprinter.batch_representations(images), repeat=3, number=1) / len(images)
-    print(f"LocNet inference, 1 thread : {single:6.2f} ms single scan, {batched:6.2f} ms/scan batched x{len(images)} "
-          f"(target < 1 ms; weights {args.weights.name}, {fingerprinter.weights_sha256[:12]})")
+    print(
+        f"LocNet inference, 1 thread : {single:6.2f} ms single scan, {batched:6.2f} ms/scan batched x{len(images)} "
+        f"(target < 1 ms; weights {args.weights.name}, {fingerprinter.weights_sha256[:12]})"
+    )
 
     database = rng.normal(size=(5000, fingerprinter.dim)).astype(np.float32)
     index = FingerprintIndex(database)
     queries = rng.normal(size=(1000, fingerprinter.dim)).astype(np.float32)
-    print(f"kd-tree query (5000 x {fingerprinter.dim}-d, k=5): "
-          f"{best_ms(lambda: index.query(queries, 5), repeat=3, number=1) / len(queries) * 1e3:6.1f} us/query")
+    print(
+        f"kd-tree query (5000 x {fingerprinter.dim}-d, k=5): "
+        f"{best_ms(lambda: index.query(queries, 5), repeat=3, number=1) / len(queries) * 1e3:6.1f} us/query"
+    )
     points = scans[0][0]
     for name, fn in (("fast-histogram", fast_histogram), ("spin-image", spin_image), ("esf", esf),
                      ("scan-context", sc.scan_context)):  # fmt: skip

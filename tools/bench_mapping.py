@@ -58,7 +58,14 @@ from slam.types import inv, pose_error  # noqa: E402
 OUTPUT = Path(__file__).resolve().parent / "output"
 LOGS = OUTPUT / "bench_logs"
 RESULTS = LOGS / "bench_mapping_results"
-SEGMENTS = {"town": "0:1617", "kitti00": "2240:3440", "kitti06": "0:1101", "kitti05": "560:1560", "kitti08": "700:1500", "kitti02": "3300:4640"}
+SEGMENTS = {
+    "town": "0:1617",
+    "kitti00": "2240:3440",
+    "kitti06": "0:1101",
+    "kitti05": "560:1560",
+    "kitti08": "700:1500",
+    "kitti02": "3300:4640",
+}
 SYSTEMS = ("locnet-slam", "kiss-icp", "kiss-slam", "map-closures")
 NAMES = {
     "locnet-slam": "locnet-slam (ours)",
@@ -122,7 +129,16 @@ def run_system(system: str, log, config, fingerprinter) -> dict:
     cpu_hz = len(log) / (time.process_time() - cpu)
     ate, drift = trajectory_figures(log.gt_poses, poses)
     drift = None if drift is None else float(drift)
-    return {"ate_m": float(ate), "drift_percent": drift, "hz": hz, "cpu_hz": cpu_hz, "peak_rss_mib": rss, "load": load, "when": time.strftime("%Y-%m-%d %H:%M"), **loops}
+    return {
+        "ate_m": float(ate),
+        "drift_percent": drift,
+        "hz": hz,
+        "cpu_hz": cpu_hz,
+        "peak_rss_mib": rss,
+        "load": load,
+        "when": time.strftime("%Y-%m-%d %H:%M"),
+        **loops,
+    }
 
 
 def _cell(value, fmt: str) -> str:
@@ -155,9 +171,13 @@ def markdown(rows: dict, routes: list[str], command: str) -> str:
         for system in SYSTEMS:
             r = info["systems"].get(system)
             if r is None:
-                lines.append(f"| {route} | {info['frames']} | {info['revisits']} | {NAMES[system]} | not run yet | | | | | | | | |")
+                lines.append(
+                    f"| {route} | {info['frames']} | {info['revisits']} | {NAMES[system]} | not run yet | | | | | | | | |"
+                )
             elif "error" in r:
-                lines.append(f"| {route} | {info['frames']} | {info['revisits']} | {NAMES[system]} | {r['error']} | | | | | | | | |")
+                lines.append(
+                    f"| {route} | {info['frames']} | {info['revisits']} | {NAMES[system]} | {r['error']} | | | | | | | | |"
+                )
             else:
                 lines.append(
                     f"| {route} | {info['frames']} | {info['revisits']} | {NAMES[system]} | {r['ate_m']:.2f} | "
@@ -180,7 +200,9 @@ def criteria(rows: dict, routes: list[str]) -> list[str]:
         checks = []
         if kiss and "error" not in kiss:
             better = round(ours["ate_m"], 2) < round(kiss["ate_m"], 2)  # as printed: equal odometry is not "below"
-            checks.append(f"ATE {ours['ate_m']:.2f} m {'<' if better else '>='} KISS-ICP's {kiss['ate_m']:.2f} m ({'met' if better else 'NOT met'})")
+            checks.append(
+                f"ATE {ours['ate_m']:.2f} m {'<' if better else '>='} KISS-ICP's {kiss['ate_m']:.2f} m ({'met' if better else 'NOT met'})"
+            )
         if peer and "error" not in peer:
             good = round(ours["ate_m"], 2) <= round(peer["ate_m"], 2)
             checks.append(f"{'<=' if good else '>'} KISS-SLAM's {peer['ate_m']:.2f} m ({'met' if good else 'NOT met'})")
@@ -208,7 +230,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--routes", nargs="*", default=list(SEGMENTS), choices=list(SEGMENTS))
     parser.add_argument("--systems", nargs="*", default=list(SYSTEMS), choices=SYSTEMS)
-    parser.add_argument("--rerun", nargs="*", default=[], choices=SYSTEMS, help="recompute these systems' cached figures")
+    parser.add_argument(
+        "--rerun", nargs="*", default=[], choices=SYSTEMS, help="recompute these systems' cached figures"
+    )
     parser.add_argument("--sensor", default="hdl64")
     parser.add_argument("--method", default="locnet", help="fingerprint method (locnet needs data/locnet_weights.pt)")
     parser.add_argument("--out", type=Path, default=OUTPUT / "bench_mapping.md")

@@ -61,7 +61,10 @@ def main() -> None:
         # Simulated in a child process so that the simulator's world meshes stay out of this RSS.
         subprocess.run([sys.executable, "-m", "slam.cli", "simulate", "--route", args.route, "--sensor", args.sensor,
                         "--frames", args.frames, "--out", str(log_path)], check=True, stdout=subprocess.DEVNULL)  # fmt: skip
-        print(f"simulated {args.route} {args.frames} with {args.sensor} in {time.perf_counter() - started:.0f} s", flush=True)
+        print(
+            f"simulated {args.route} {args.frames} with {args.sensor} in {time.perf_counter() - started:.0f} s",
+            flush=True,
+        )
 
     config = load_config()
     log = open_drive_log(log_path, config.data)
@@ -80,7 +83,9 @@ def main() -> None:
                       f"load {os.getloadavg()[0]:.1f}", flush=True)  # fmt: skip
 
     print(f"mapping {n} frames of {log_path} ({args.method}); RSS before: {baseline:.0f} MB", flush=True)
-    result = MappingPipeline(log, config, load_fingerprinter(args.method), out=args.map_out or workdir / "map", on_frame=on_frame).run()
+    result = MappingPipeline(
+        log, config, load_fingerprinter(args.method), out=args.map_out or workdir / "map", on_frame=on_frame
+    ).run()
     after = rss_mb()
 
     second_half = [s for s in samples if s[0] > 50]

@@ -124,7 +124,9 @@ def session_inputs(log, config: PipelineConfig, fingerprinter, needed: set[int])
 
 
 def run_start(prior, inputs, gt, start, count, config, travelled, stamps):
-    relocalizer = Relocalizer(prior.keyframe_poses, prior.fingerprints, prior.map_cloud, config.reloc, submap_source(prior))
+    relocalizer = Relocalizer(
+        prior.keyframe_poses, prior.fingerprints, prior.map_cloud, config.reloc, submap_source(prior)
+    )
     statuses, errors, headings, mcl, track_ms = [], [], [], [], []
     for i in range(start, start + count):
         points, fingerprint, delta = inputs[i]
@@ -188,25 +190,35 @@ def main() -> None:
         if args.mapping == "pipeline":
             map_dir = args.cache / f"map_{map_log.name}"
             if not map_dir.exists():
-                subprocess.run([str(Path(sys.executable).parent / "locnet-slam"), "map", str(map_log), "--out", str(map_dir)], check=True)
+                subprocess.run(
+                    [str(Path(sys.executable).parent / "locnet-slam"), "map", str(map_log), "--out", str(map_dir)],
+                    check=True,
+                )
             prior = load_prior_map(map_dir)
             fingerprinter = load_fingerprinter(prior.fingerprint_method, None, config)
         else:
-            fingerprinter = load_fingerprinter("locnet" if DEFAULT_WEIGHTS.is_file() else "fast-histogram", None, config)
+            fingerprinter = load_fingerprinter(
+                "locnet" if DEFAULT_WEIGHTS.is_file() else "fast-histogram", None, config
+            )
             prior = ground_truth_map(map_log, config, fingerprinter)
         log = open_drive_log(query_log, config.data)
         gt = ground_truth_in_map_frame(log, prior.manifest, _first_pose(prior))
         if gt is None:
             raise SystemExit(f"{query_log}: no ground truth in the map frame (sim.json world_T_origin missing)")
         keyframe_gt = keyframe_ground_truth(prior) if args.mapping == "pipeline" else prior.keyframe_poses
-        reference = map_consistent_ground_truth(gt, prior.keyframe_poses, keyframe_gt) if keyframe_gt is not None else gt
+        reference = (
+            map_consistent_ground_truth(gt, prior.keyframe_poses, keyframe_gt) if keyframe_gt is not None else gt
+        )
         started = time.perf_counter()
         starts = np.random.default_rng(args.seed).integers(0, max(len(log) - args.frames, 1), args.starts)
         count = min(args.frames, len(log))
         needed = {int(s) + k for s in starts for k in range(count)}
         inputs, stamps = cached_session_inputs(args.cache, query_log.name, log, config, fingerprinter, needed)
         travelled = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(gt[:, :3, 3], axis=0), axis=1))]
-        print(f"{route}: {len(log)} frames, {len(prior)} keyframes, inputs {time.perf_counter() - started:.0f} s", flush=True)
+        print(
+            f"{route}: {len(log)} frames, {len(prior)} keyframes, inputs {time.perf_counter() - started:.0f} s",
+            flush=True,
+        )
         for (label, settings), k in itertools.product(variants.items(), args.top_k):
             variant = config.model_copy(update={"reloc": config.reloc.model_copy(update=settings | {"top_k": k})})
             runs = [run_start(prior, inputs, reference, int(s), count, variant, travelled, stamps) for s in starts]
@@ -217,7 +229,11 @@ def main() -> None:
             fine = np.mean([r["fine"] for r in done]) if done else float("nan")
             fine_rotation = np.mean([r["fine_rotation"] for r in done]) if done else float("nan")
             mcl_ms = 1000 * np.mean(np.concatenate([r["mcl"] for r in runs]))
-            track_ms = np.concatenate([r["track_ms"] for r in runs]) if any(r["track_ms"] for r in runs) else np.array([np.nan])
+            track_ms = (
+                np.concatenate([r["track_ms"] for r in runs])
+                if any(r["track_ms"] for r in runs)
+                else np.array([np.nan])
+            )
             row = {
                 "route": route, "frames": f"{len(log)} ({args.query_frames or args.sim_frames}, {args.sensor})", "starts": len(runs),
                 "variant": label, "top-k": k, "converged": f"{len(done)}/{len(runs)}", "success within 20 m": f"{100 * success20:.0f} %",
@@ -230,7 +246,9 @@ def main() -> None:
             }  # fmt: skip
             rows.append(row)
             print("  " + ", ".join(f"{key}: {value}" for key, value in row.items()))
-            curves[f"{route} top-{k}" + ("" if label == "default" else f" {label}")] = [r["distance"] if r["converged"] and r["success"] else np.inf for r in runs]
+            curves[f"{route} top-{k}" + ("" if label == "default" else f" {label}")] = [
+                r["distance"] if r["converged"] and r["success"] else np.inf for r in runs
+            ]
         write_markdown(args, rows)  # after every route: an interrupted run keeps what it measured
         plot_curves(curves, args.plot)
 
@@ -241,7 +259,9 @@ def parse_variant(text: str) -> tuple[str, dict]:
     settings = dict(item.split("=", 1) for item in assignments.split(",") if item)
     unknown = set(settings) - set(RelocConfig.model_fields)
     if not label or unknown:
-        raise SystemExit(f"--variant {text!r}: expected LABEL:KEY=VALUE,... with RelocConfig keys (unknown: {sorted(unknown)})")
+        raise SystemExit(
+            f"--variant {text!r}: expected LABEL:KEY=VALUE,... with RelocConfig keys (unknown: {sorted(unknown)})"
+        )
     return label, RelocConfig(**settings).model_dump(include=set(settings))
 
 

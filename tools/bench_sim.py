@@ -80,7 +80,9 @@ def compare(sim_frames: list, real_paths: list[Path]) -> None:
     # LocNet input: per-ring histograms of consecutive-point 2D distances in [1, 41) cm (rows sum to <= 1)
     l1_rows = np.abs(sim_image - real_image).sum(axis=1)
     real_spread = np.mean([np.abs(s["image"] - real_image).sum(axis=1).mean() for s in real])
-    table.add_row("share of distances in [1, 41) cm", f"{sim_image.sum(1).mean():.3f}", f"{real_image.sum(1).mean():.3f}")
+    table.add_row(
+        "share of distances in [1, 41) cm", f"{sim_image.sum(1).mean():.3f}", f"{real_image.sum(1).mean():.3f}"
+    )
     table.add_row("mean-histogram L1, per ring (sim vs real)", f"{l1_rows.mean():.3f}", "")
     table.add_row("  rings 0-31 / 32-63", f"{l1_rows[:32].mean():.3f} / {l1_rows[32:].mean():.3f}", "")
     table.add_row("real scans' own L1 to the real mean", "", f"{real_spread:.3f}")
@@ -109,20 +111,28 @@ def odometry_drift(frames: int) -> None:
     console.print(
         f"simulate_drive kitti00 hdl64 {frames} frames: {frames / simulated:.1f} scans/s (world building + writing included)\n"
         f"KISS-ICP (slam.odometry, deskew on) on it: {frames / elapsed:.1f} frames/s; KITTI drift "
-        + ("n/a (< 100 m)" if drift is None else f"{drift.translation_percent:.2f} % translation, {drift.rotation_deg_per_m:.4f} deg/m")
+        + (
+            "n/a (< 100 m)"
+            if drift is None
+            else f"{drift.translation_percent:.2f} % translation, {drift.rotation_deg_per_m:.4f} deg/m"
+        )
     )
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scans", type=int, default=60, help="scans timed per sensor")
-    parser.add_argument("--odometry-frames", type=int, default=500, help="simulated kitti00 frames for the drift check (0: skip)")
+    parser.add_argument(
+        "--odometry-frames", type=int, default=500, help="simulated kitti00 frames for the drift check (0: skip)"
+    )
     args = parser.parse_args()
 
     route = load_route("kitti00")
     for sensor in ("hdl64", "vlp16", "os1-128"):
         rate, first = throughput(route, sensor, args.scans)
-        console.print(f"{sensor:8s} {rate:6.1f} scans/s in memory ({args.scans} scans; first scan incl. world tiles {first:.1f} s)")
+        console.print(
+            f"{sensor:8s} {rate:6.1f} scans/s in memory ({args.scans} scans; first scan incl. world tiles {first:.1f} s)"
+        )
 
     if REAL.is_dir():
         simulator = DriveSimulator(route.poses, "hdl64", 0, seed=0, stamps=route.stamps)

@@ -46,7 +46,9 @@ def viz_run(frames, trajectory: np.ndarray, count: int, viz_config: VizConfig, p
             viz.log_scan(*scans[i % len(scans)])
             viz.log_trajectory("odometry", trajectory[: i + 1])
             viz.log_pose("estimate", pose)
-            viz.log_particles(np.column_stack([pose[:2, 3] + rng.normal(0, 5, (2000, 2)), rng.uniform(-3, 3, 2000)]), rng.random(2000))
+            viz.log_particles(
+                np.column_stack([pose[:2, 3] + rng.normal(0, 5, (2000, 2)), rng.uniform(-3, 3, 2000)]), rng.random(2000)
+            )
             viz.log_scalar("particle_spread", 5.0)
             viz.log_scalar("error/position", 0.1)
     return 1000 * (time.perf_counter() - start) / count

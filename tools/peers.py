@@ -15,8 +15,8 @@ import contextlib
 import gc
 import io
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 import importlib.util
 import sys
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -25,7 +24,9 @@ BENCH = Path(__file__).resolve().parents[2] / "tools" / "bench.py"
 
 def command(
     quick: bool = typer.Option(False, "--quick", help="Short logs, index sizes up to 1e5."),
-    out: Optional[Path] = typer.Option(None, "--out", "-o", help="Markdown report (default tools/output/bench[_quick].md)."),
+    out: Path | None = typer.Option(
+        None, "--out", "-o", help="Markdown report (default tools/output/bench[_quick].md)."
+    ),
 ) -> None:
     """Benchmark every stage against KISS-ICP and the sensor period, index/route scaling, and peers (KISS-SLAM, MapClosures)."""
     if not BENCH.is_file():

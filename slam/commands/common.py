@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import typer
 import yaml
@@ -21,7 +20,7 @@ RerunOption = typer.Option("off", "--rerun", help="off | spawn | save:PATH.rrd |
 SetOption = typer.Option(None, "--set", help="Override a config value, e.g. --set reloc.particles=500 (repeatable).")
 
 
-def parse_sets(sets: Optional[list[str]]) -> dict:
+def parse_sets(sets: list[str] | None) -> dict:
     out = {}
     for item in sets or []:
         if "=" not in item:
@@ -31,7 +30,7 @@ def parse_sets(sets: Optional[list[str]]) -> dict:
     return out
 
 
-def make_config(path: Optional[Path], sets: Optional[list[str]] = None) -> PipelineConfig:
+def make_config(path: Path | None, sets: list[str] | None = None) -> PipelineConfig:
     try:
         return load_config(path, parse_sets(sets))
     except ValidationError as exc:  # one line per run, not pydantic's multi-line report

@@ -57,11 +57,15 @@ def _simulate(session: int, sensor: str, frames: FrameRange, seed: int, out: Pat
 def _reloc_segments(route_length: int, step: int, frames: int, starts: int) -> list[FrameRange]:
     """Evenly spaced stretches of the route (route pose indices) for the relocalization runs."""
     span = frames * step
-    return [FrameRange(int(a), int(a) + span, step) for a in np.linspace(0, max(route_length - span, 0), starts).round()]
+    return [
+        FrameRange(int(a), int(a) + span, step) for a in np.linspace(0, max(route_length - span, 0), starts).round()
+    ]
 
 
 def command(
-    out: Path = typer.Option(Path("demo_output"), "--out", "-o", help="Output folder (logs, map, relocalization, report)."),
+    out: Path = typer.Option(
+        Path("demo_output"), "--out", "-o", help="Output folder (logs, map, relocalization, report)."
+    ),
     sensor: str = typer.Option("hdl64", "--sensor", help="hdl64 | vlp16 | os1-128"),
     step: int = typer.Option(2, "--step", help="Simulate every n-th pose of the route (2: ~2 m between scans)."),
     starts: int = typer.Option(3, "--starts", help="Relocalization runs on session 1, from evenly spaced route poses."),

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -12,7 +11,7 @@ from slam.config import PipelineConfig, dump_config
 EPILOG = "Example: locnet-slam dump-config --out my.yaml  (then: locnet-slam map LOG --out MAP -c my.yaml)"
 
 
-def command(out: Optional[Path] = typer.Option(None, "--out", "-o", help="Write here instead of stdout.")) -> None:
+def command(out: Path | None = typer.Option(None, "--out", "-o", help="Write here instead of stdout.")) -> None:
     """Write the full default configuration (every stage's section) as YAML."""
     text = dump_config(PipelineConfig().finalize())
     if out is None:

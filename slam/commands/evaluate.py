@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Optional
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -25,11 +24,17 @@ Examples:
 
 
 def command(
-    out: Path = typer.Option(..., "--out", "-o", help="Output folder: report.md, tables.md, results.csv, *.png, config.yaml."),
-    weights: Optional[Path] = typer.Option(None, "--weights", help="LocNet weights (default: the shipped data/locnet_weights.pt)."),
-    cache: Optional[Path] = typer.Option(None, "--cache", help="Cache of simulated-drive descriptors (default ~/.cache/locnet-slam)."),
-    config_path: Optional[Path] = ConfigOption,
-    sets: Optional[list[str]] = SetOption,
+    out: Path = typer.Option(
+        ..., "--out", "-o", help="Output folder: report.md, tables.md, results.csv, *.png, config.yaml."
+    ),
+    weights: Path | None = typer.Option(
+        None, "--weights", help="LocNet weights (default: the shipped data/locnet_weights.pt)."
+    ),
+    cache: Path | None = typer.Option(
+        None, "--cache", help="Cache of simulated-drive descriptors (default ~/.cache/locnet-slam)."
+    ),
+    config_path: Path | None = ConfigOption,
+    sets: list[str] | None = SetOption,
 ) -> None:
     """F1max over exhaustive pair matching (Tables I, II), PR curves and localization probability (Fig. 4)."""
     from locnet.evaluate import LABELS, Evaluation, write_outputs

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 import typer
@@ -27,10 +26,12 @@ def command(
     data: Path = typer.Argument(..., help="Drive log (any format the loaders read)."),
     out: Path = typer.Option(..., "--out", "-o", help="Output .npy, (scans, d) float32."),
     method: str = typer.Option("locnet", "--method", help="locnet | fast-histogram | scan-context | spin-image | esf"),
-    frames: Optional[str] = FramesOption,
-    weights: Optional[Path] = typer.Option(None, "--weights", help="LocNet weights (default: the shipped data/locnet_weights.pt)."),
-    config_path: Optional[Path] = ConfigOption,
-    sets: Optional[list[str]] = SetOption,
+    frames: str | None = FramesOption,
+    weights: Path | None = typer.Option(
+        None, "--weights", help="LocNet weights (default: the shipped data/locnet_weights.pt)."
+    ),
+    config_path: Path | None = ConfigOption,
+    sets: list[str] | None = SetOption,
 ) -> None:
     """Compute a global fingerprint of every selected scan (LocNet or a handcrafted baseline)."""
     from locnet.inference import load_fingerprinter

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 import typer
@@ -42,7 +41,10 @@ def describe(path: Path, config: DataConfig, format: str | None, sequence: str |
     table.add_row("format", drive_log.format + (f" (topic {drive_log.topic})" if hasattr(drive_log, "topic") else ""))
     table.add_row("frames", str(n))
     if counts:
-        table.add_row("points per scan", f"min {min(counts)} / median {int(np.median(counts))} / max {max(counts)} ({len(counts)} sampled)")
+        table.add_row(
+            "points per scan",
+            f"min {min(counts)} / median {int(np.median(counts))} / max {max(counts)} ({len(counts)} sampled)",
+        )
         table.add_row("rings", ", ".join(map(str, sorted(rings))))
         table.add_row("per-point time", "yes" if has_times else "no")
         table.add_row("time span", f"{stamps[-1] - stamps[0]:.2f} s" if len(stamps) > 1 else "one sampled frame")
@@ -55,9 +57,9 @@ def describe(path: Path, config: DataConfig, format: str | None, sequence: str |
 
 def command(
     data: Path = typer.Argument(..., help="A KITTI root/sequence, a folder of scans, or a ROS1/ROS2/MCAP bag."),
-    format: Optional[str] = typer.Option(None, "--format", help="kitti | folder | rosbag (default: detected)."),
-    sequence: Optional[str] = typer.Option(None, "--sequence", help="KITTI sequence XX when the root holds several."),
-    topic: Optional[str] = typer.Option(None, "--topic", help="PointCloud2 topic of a bag with several."),
+    format: str | None = typer.Option(None, "--format", help="kitti | folder | rosbag (default: detected)."),
+    sequence: str | None = typer.Option(None, "--sequence", help="KITTI sequence XX when the root holds several."),
+    topic: str | None = typer.Option(None, "--topic", help="PointCloud2 topic of a bag with several."),
 ) -> None:
     """Show what the loaders see in a drive log: format, frames, points per scan, rings, time span, ground truth."""
     Console().print(run_guarded(describe, data, DataConfig(topic=topic), format, sequence))

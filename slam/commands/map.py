@@ -3,13 +3,21 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from slam.commands.common import ConfigOption, FramesOption, RerunOption, SetOption, console, fail, make_config, run_guarded
+from slam.commands.common import (
+    ConfigOption,
+    FramesOption,
+    RerunOption,
+    SetOption,
+    console,
+    fail,
+    make_config,
+    run_guarded,
+)
 
 EPILOG = """
 Examples:
@@ -24,7 +32,9 @@ Examples:
 
 def summary_table(result, out: Path) -> Table:
     table = Table(title=f"mapping -> {out}", show_header=False)
-    table.add_row("frames", f"{result.frames}" + (f" ({len(result.skipped_frames)} skipped)" if result.skipped_frames else ""))
+    table.add_row(
+        "frames", f"{result.frames}" + (f" ({len(result.skipped_frames)} skipped)" if result.skipped_frames else "")
+    )
     table.add_row("keyframes", str(len(result.keyframes)))
     table.add_row("loops proposed / accepted", f"{result.loops_proposed} / {result.loops_accepted}")
     metrics = result.metrics
@@ -46,11 +56,13 @@ def summary_table(result, out: Path) -> Table:
 def command(
     data: Path = typer.Argument(..., help="The mapping drive log (KITTI sequence, folder of scans, bag)."),
     out: Path = typer.Option(..., "--out", "-o", help="Prior map folder to write (created atomically)."),
-    frames: Optional[str] = FramesOption,
-    config: Optional[Path] = ConfigOption,
-    sets: Optional[list[str]] = SetOption,
-    weights: Optional[Path] = typer.Option(None, "--weights", "-w", help="LocNet weights (default: the shipped ones)."),
-    method: Optional[str] = typer.Option(None, "--method", help="Fingerprints: locnet | fast-histogram | scan-context | spin-image | esf."),
+    frames: str | None = FramesOption,
+    config: Path | None = ConfigOption,
+    sets: list[str] | None = SetOption,
+    weights: Path | None = typer.Option(None, "--weights", "-w", help="LocNet weights (default: the shipped ones)."),
+    method: str | None = typer.Option(
+        None, "--method", help="Fingerprints: locnet | fast-histogram | scan-context | spin-image | esf."
+    ),
     rerun: str = RerunOption,
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing prior map at --out."),
 ) -> None:
@@ -83,7 +95,9 @@ def command(
         except ValueError as exc:
             fail(str(exc))
     visualizer = make_visualizer(rerun if rerun != "off" else cfg.viz.rerun, app_id="locnet-slam map", config=cfg.viz)
-    with Progress(TextColumn("mapping"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=console) as bar:
+    with Progress(
+        TextColumn("mapping"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=console
+    ) as bar:
         task = bar.add_task("frames", total=len(log))
         pipeline = MappingPipeline(
             log, cfg, fingerprinter, visualizer, out=out, overwrite=overwrite,

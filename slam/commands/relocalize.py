@@ -3,14 +3,22 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from slam.commands.common import ConfigOption, FramesOption, RerunOption, SetOption, console, fail, make_config, run_guarded
+from slam.commands.common import (
+    ConfigOption,
+    FramesOption,
+    RerunOption,
+    SetOption,
+    console,
+    fail,
+    make_config,
+    run_guarded,
+)
 from slam.datasets.base import FrameRange, SubsetLog
 
 EPILOG = """
@@ -67,9 +75,9 @@ def command(
     data: Path = typer.Argument(..., help="The new session's drive log (KITTI sequence, folder of scans, bag)."),
     map_path: Path = typer.Option(..., "--map", "-m", help="Prior map folder written by `locnet-slam map`."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder (poses, status.csv, summary.json, config.yaml)."),
-    frames: Optional[str] = FramesOption,
-    config: Optional[Path] = ConfigOption,
-    sets: Optional[list[str]] = SetOption,
+    frames: str | None = FramesOption,
+    config: Path | None = ConfigOption,
+    sets: list[str] | None = SetOption,
     rerun: str = RerunOption,
 ) -> None:
     """Localize a new drive in a prior map: MCL on LocNet matches, ICP refinement, then tracking."""

@@ -4,14 +4,22 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from slam.commands.common import ConfigOption, FramesOption, RerunOption, SetOption, console, fail, make_config, run_guarded
+from slam.commands.common import (
+    ConfigOption,
+    FramesOption,
+    RerunOption,
+    SetOption,
+    console,
+    fail,
+    make_config,
+    run_guarded,
+)
 from slam.config import save_config
 from slam.datasets.base import FrameRange
 from slam.sim.routes import load_route
@@ -31,16 +39,20 @@ Examples:
 
 
 def command(
-    out: Path = typer.Option(..., "--out", "-o", help="Output folder (KITTI layout: sequences/00, poses/00.txt, sim.json)."),
-    route: Optional[str] = typer.Option(None, "--route", help="town | procedural:SEED | kitti00/02/05/06/08 | a KITTI/TUM trajectory file."),
-    sensor: Optional[str] = typer.Option(None, "--sensor", help="hdl64 | vlp16 | os1-128"),
-    session: Optional[int] = typer.Option(None, "--session", help="0: mapping drive; k > 0: a later drive with changes."),
-    seed: Optional[int] = typer.Option(None, "--seed", help="World seed (the same seed gives the same world)."),
-    frames: Optional[str] = FramesOption,
+    out: Path = typer.Option(
+        ..., "--out", "-o", help="Output folder (KITTI layout: sequences/00, poses/00.txt, sim.json)."
+    ),
+    route: str | None = typer.Option(
+        None, "--route", help="town | procedural:SEED | kitti00/02/05/06/08 | a KITTI/TUM trajectory file."
+    ),
+    sensor: str | None = typer.Option(None, "--sensor", help="hdl64 | vlp16 | os1-128"),
+    session: int | None = typer.Option(None, "--session", help="0: mapping drive; k > 0: a later drive with changes."),
+    seed: int | None = typer.Option(None, "--seed", help="World seed (the same seed gives the same world)."),
+    frames: str | None = FramesOption,
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output folder."),
     rerun: str = RerunOption,
-    config_path: Optional[Path] = ConfigOption,
-    sets: Optional[list[str]] = SetOption,
+    config_path: Path | None = ConfigOption,
+    sets: list[str] | None = SetOption,
 ) -> None:
     """Simulate LiDAR scans along a route in a procedural town and write them as a KITTI sequence."""
     config = make_config(config_path, sets)
@@ -63,7 +75,9 @@ def command(
     counts: list[int] = []
     trajectory: list[np.ndarray] = []
 
-    with Progress(TextColumn("simulating"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=console) as bar:
+    with Progress(
+        TextColumn("simulating"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=console
+    ) as bar:
         task = bar.add_task("scans", total=total)
 
         def on_scan(index: int, frame, world_T_lidar: np.ndarray) -> None:
@@ -90,7 +104,9 @@ def command(
     save_config(config, written)
 
     table = Table(title=f"simulated {written}", show_header=False)
-    table.add_row("route", f"{sim.route} ({loaded.length:.0f} m, {len(loaded)} poses), session {sim.session}, seed {sim.seed}")
+    table.add_row(
+        "route", f"{sim.route} ({loaded.length:.0f} m, {len(loaded)} poses), session {sim.session}, seed {sim.seed}"
+    )
     table.add_row("sensor", sim.sensor)
     table.add_row("frames", str(len(counts)))
     table.add_row("points per scan", f"min {min(counts)} / mean {int(np.mean(counts))} / max {max(counts)}")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Optional
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -30,14 +29,20 @@ def _bar() -> Progress:
 
 
 def command(
-    data: list[Path] = typer.Option(..., "--data", "-d", help="Drive log with ground truth (repeatable; any format the loaders read)."),
-    out: Path = typer.Option(..., "--out", "-o", help="Checkpoint to write (its optimizer state goes to NAME.resume.pt)."),
-    epochs: Optional[int] = typer.Option(None, "--epochs", help="Total epochs (default: train.epochs)."),
+    data: list[Path] = typer.Option(
+        ..., "--data", "-d", help="Drive log with ground truth (repeatable; any format the loaders read)."
+    ),
+    out: Path = typer.Option(
+        ..., "--out", "-o", help="Checkpoint to write (its optimizer state goes to NAME.resume.pt)."
+    ),
+    epochs: int | None = typer.Option(None, "--epochs", help="Total epochs (default: train.epochs)."),
     resume: bool = typer.Option(False, "--resume", help="Continue from --out and its .resume.pt."),
-    frames: Optional[str] = FramesOption,
-    cache: Optional[Path] = typer.Option(None, "--cache", help="Representation cache folder (default ~/.cache/locnet-slam)."),
-    config_path: Optional[Path] = ConfigOption,
-    sets: Optional[list[str]] = SetOption,
+    frames: str | None = FramesOption,
+    cache: Path | None = typer.Option(
+        None, "--cache", help="Representation cache folder (default ~/.cache/locnet-slam)."
+    ),
+    config_path: Path | None = ConfigOption,
+    sets: list[str] | None = SetOption,
 ) -> None:
     """Train LocNet (contrastive loss on mined pairs) and write a calibrated, resumable checkpoint."""
     from locnet.dataset import DEFAULT_CACHE, TrainingSet, cache_representations

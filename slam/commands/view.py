@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 import typer
@@ -72,17 +71,22 @@ def log_prior_map(viz: Visualizer, prior: PriorMap, rejected: list[dict], progre
 
 def view_map(map_path: Path, spec: str, config) -> dict:
     prior = load_prior_map(map_path)
-    with make_visualizer(spec, app_id="locnet-slam-view", config=config.viz) as viz, Progress(console=console) as progress:
+    with (
+        make_visualizer(spec, app_id="locnet-slam-view", config=config.viz) as viz,
+        Progress(console=console) as progress,
+    ):
         return log_prior_map(viz, prior, rejected_loops(prior), progress)
 
 
 def command(
     map_path: Path = typer.Argument(..., metavar="MAP", help="A prior map folder written by `locnet-slam map`."),
-    rerun: Optional[str] = typer.Option(
-        None, "--rerun", help="spawn | save:PATH.rrd | connect[:HOST:PORT] (default: spawn, or MAP/view.rrd without a display)."
+    rerun: str | None = typer.Option(
+        None,
+        "--rerun",
+        help="spawn | save:PATH.rrd | connect[:HOST:PORT] (default: spawn, or MAP/view.rrd without a display).",
     ),
-    config: Optional[Path] = ConfigOption,
-    sets: Optional[list[str]] = SetOption,
+    config: Path | None = ConfigOption,
+    sets: list[str] | None = SetOption,
 ) -> None:
     """Open a saved prior map (keyframe trajectory, loops, map cloud, keyframe submaps) in rerun, or write a .rrd."""
     pipeline_config = make_config(config, sets)

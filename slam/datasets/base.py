@@ -36,7 +36,7 @@ class FrameRange:
     step: int | None = None
 
     @classmethod
-    def parse(cls, text: str | None) -> "FrameRange":
+    def parse(cls, text: str | None) -> FrameRange:
         if not text:
             return cls()
         parts = text.split(":")

@@ -57,7 +57,9 @@ class ScanFolder:
         stamp = float(self.stamps[index])
         points, intensity, ring, times = read_scan_file(scan_path)
         times = None if times is None else relative_times(times, stamp)
-        return make_frame(points, stamp, self.config, source, intensity=intensity, ring=ring, times=times, foreign_rings=True)
+        return make_frame(
+            points, stamp, self.config, source, intensity=intensity, ring=ring, times=times, foreign_rings=True
+        )
 
 
 def read_scan_file(path: Path) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
@@ -85,7 +87,9 @@ def _read_npy(path: Path):
         field = lambda *options: next((array[n] for n in options if n in names), None)  # noqa: E731
         return points, field("intensity", "reflectance"), field("ring"), field(*TIME_FIELDS)
     if array.ndim != 2 or array.shape[1] < 3 or not np.issubdtype(array.dtype, np.number):
-        raise DataError(f"{path}: expected an (N, 3) or (N, 4) numeric array (x, y, z[, intensity]), got {array.shape} {array.dtype}")
+        raise DataError(
+            f"{path}: expected an (N, 3) or (N, 4) numeric array (x, y, z[, intensity]), got {array.shape} {array.dtype}"
+        )
     return array[:, :3], (array[:, 3] if array.shape[1] > 3 else None), None, None
 
 
@@ -108,4 +112,6 @@ def open_folder(path: Path, config: DataConfig, sequence: str | None = None) -> 
     return ScanFolder(path, config)
 
 
-SPEC = LoaderSpec("folder", "a folder of .bin/.pcd/.ply/.npy scans (+ poses.txt or poses.tum, times.txt)", detect, open_folder)
+SPEC = LoaderSpec(
+    "folder", "a folder of .bin/.pcd/.ply/.npy scans (+ poses.txt or poses.tum, times.txt)", detect, open_folder
+)

@@ -55,7 +55,9 @@ class KittiSequence:
         try:
             self.frame_ids = np.array([int(p.stem) for p in self.scan_paths])
         except ValueError:
-            raise DataError(f"{self.path / 'velodyne'}: KITTI scans must be named by frame number (000000.bin)") from None
+            raise DataError(
+                f"{self.path / 'velodyne'}: KITTI scans must be named by frame number (000000.bin)"
+            ) from None
         self.fields_dir = self.path / "fields"
         times_path = self.path / "times.txt"
         if not times_path.is_file() and poses_path is not None:
@@ -93,7 +95,9 @@ class KittiSequence:
         fields_path = self.fields_dir / f"{scan_path.stem}.npz"
         if fields_path.is_file():
             ring, times = self._read_fields(fields_path, len(raw))
-        return make_frame(raw[:, :3], self.stamps[index], self.config, source, intensity=raw[:, 3], ring=ring, times=times)
+        return make_frame(
+            raw[:, :3], self.stamps[index], self.config, source, intensity=raw[:, 3], ring=ring, times=times
+        )
 
     @staticmethod
     def _read_fields(path: Path, n_points: int) -> tuple[np.ndarray, np.ndarray | None]:
@@ -139,4 +143,6 @@ def open_kitti(path: Path, config: DataConfig, sequence: str | None = None) -> K
     return KittiSequence(path / "sequences" / name, config, path / "poses" / f"{name}.txt")
 
 
-SPEC = LoaderSpec("kitti", "KITTI odometry: sequences/XX/velodyne/*.bin (+ poses/XX.txt, times.txt)", detect, open_kitti)
+SPEC = LoaderSpec(
+    "kitti", "KITTI odometry: sequences/XX/velodyne/*.bin (+ poses/XX.txt, times.txt)", detect, open_kitti
+)

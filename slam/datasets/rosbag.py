@@ -42,7 +42,9 @@ def pointcloud2_to_arrays(msg, source: str) -> dict[str, np.ndarray]:
     if n_points == 0:
         return {name: np.zeros(0, dtype=dtype[name]) for name in names}
     if msg.row_step < row_bytes or len(data) < int(msg.row_step) * (msg.height - 1) + row_bytes:
-        raise DataError(f"{source}: PointCloud2 data holds {len(data)} bytes, too few for {msg.height}x{msg.width} points")
+        raise DataError(
+            f"{source}: PointCloud2 data holds {len(data)} bytes, too few for {msg.height}x{msg.width} points"
+        )
     rows = np.lib.stride_tricks.as_strided(data, shape=(msg.height, row_bytes), strides=(msg.row_step, 1))
     cloud = np.ascontiguousarray(rows).view(dtype).reshape(-1)
     return {name: cloud[name] for name in names}
@@ -81,7 +83,9 @@ class RosbagLog:
                 raise DataError(f"{self.path}: several PointCloud2 topics ({', '.join(clouds)}); pick one with --topic")
             topic = clouds[0]
         elif topic not in clouds:
-            raise DataError(f"{self.path}: no PointCloud2 topic {topic!r}; PointCloud2 topics: {', '.join(clouds) or 'none'}")
+            raise DataError(
+                f"{self.path}: no PointCloud2 topic {topic!r}; PointCloud2 topics: {', '.join(clouds) or 'none'}"
+            )
         return topic, [c for c in self._reader.connections if c.topic == topic]
 
     def __len__(self) -> int:
@@ -147,4 +151,6 @@ def open_rosbag(path: Path, config: DataConfig, sequence: str | None = None) -> 
     return RosbagLog(path, config)
 
 
-SPEC = LoaderSpec("rosbag", "ROS 1 .bag, ROS 2 bag folder (.db3/.mcap) or .mcap: sensor_msgs/PointCloud2", detect, open_rosbag)
+SPEC = LoaderSpec(
+    "rosbag", "ROS 1 .bag, ROS 2 bag folder (.db3/.mcap) or .mcap: sensor_msgs/PointCloud2", detect, open_rosbag
+)

@@ -161,7 +161,9 @@ class ParticleFilter:
                 self.spread_globally()
         estimate = self.estimate()
         self.frames_below_spread = self.frames_below_spread + 1 if self._tight(estimate) else 0
-        position_tight = estimate.weight >= self.config.converged_weight and estimate.spread < self.config.heading_spread
+        position_tight = (
+            estimate.weight >= self.config.converged_weight and estimate.spread < self.config.heading_spread
+        )
         self.frames_position_tight = self.frames_position_tight + 1 if position_tight else 0
         return estimate
 

@@ -18,9 +18,10 @@ import os
 import shutil
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 import open3d as o3d
@@ -290,7 +291,9 @@ class RelocResult:
     mcl_seconds: np.ndarray  # per searching frame
     travelled: np.ndarray  # odometry distance from the first frame, metres
     gt_poses: np.ndarray | None = None
-    map_consistent_gt_poses: np.ndarray | None = None  # GT through the nearest keyframe (see map_consistent_ground_truth)
+    map_consistent_gt_poses: np.ndarray | None = (
+        None  # GT through the nearest keyframe (see map_consistent_ground_truth)
+    )
     summary: dict = field(default_factory=dict)
 
     @property

@@ -7,8 +7,8 @@ map's keyframe submaps around the pose: a gated pass on a coarse scan, then a sh
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import open3d as o3d
@@ -130,7 +130,9 @@ class MapRegistration:
         option is off."""
         if self.config.track_fine_correspondence is None:
             return pose
-        return self.register(scan, pose, (self.config.track_fine_correspondence,), self.config.track_sharpen_iterations).pose
+        return self.register(
+            scan, pose, (self.config.track_fine_correspondence,), self.config.track_sharpen_iterations
+        ).pose
 
     def accepts(self, registration: Registration) -> bool:
         return registration.fitness >= self.config.track_min_fitness and registration.rmse <= self.config.icp_max_rmse
@@ -147,7 +149,9 @@ class MapRegistration:
         c = self.config
         scan = self.prepare_scan(points)
         scan.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * c.icp_voxel, max_nn=20))
-        structure = scan.select_by_index(np.flatnonzero(np.abs(np.asarray(scan.normals)[:, 2]) < _STRUCTURE_MAX_NORMAL_Z))
+        structure = scan.select_by_index(
+            np.flatnonzero(np.abs(np.asarray(scan.normals)[:, 2]) < _STRUCTURE_MAX_NORMAL_Z)
+        )
         if len(structure.points) < 10:
             return None
         target = self.local_map(pose_at_yaw(0.0)[:2, 3])
@@ -166,7 +170,9 @@ class MapRegistration:
         refinements = []
         for peak in peaks:
             refined = self.register(scan, pose_at_yaw(yaws[peak]), distances)
-            score = o3d.pipelines.registration.evaluate_registration(structure, target, c.icp_max_correspondence, refined.pose)
+            score = o3d.pipelines.registration.evaluate_registration(
+                structure, target, c.icp_max_correspondence, refined.pose
+            )
             refinements.append((score.fitness, self.accepts(refined), refined))
         passing = [item for item in refinements if item[1] and item[0] >= c.heading_min_fitness]
         if not passing:

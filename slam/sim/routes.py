@@ -99,7 +99,10 @@ def _terrain_height(xy: np.ndarray) -> np.ndarray:
 
 def _from_polyline(name: str, waypoints: np.ndarray, corner_radius: float = 10.0) -> Route:
     # Densify at 0.5 m, round the corners with a Gaussian filter, then resample at 1 m per frame.
-    segments = [np.linspace(a, b, max(int(np.linalg.norm(b - a) / 0.5), 2), endpoint=False) for a, b in zip(waypoints[:-1], waypoints[1:])]
+    segments = [
+        np.linspace(a, b, max(int(np.linalg.norm(b - a) / 0.5), 2), endpoint=False)
+        for a, b in zip(waypoints[:-1], waypoints[1:])
+    ]
     dense = np.vstack(segments + [waypoints[-1:]])
     dense = gaussian_filter1d(dense, sigma=corner_radius / 0.5 / 1.5, axis=0, mode="nearest")
     xy = _resample_polyline(dense, SPEED / RATE)
@@ -162,7 +165,9 @@ def _kitti_route(name: str) -> Route:
     Tr = read_calib_tr(root / "calib" / f"{calib}.txt")
     camera_poses, _ = read_trajectory_file(pose_file)
     stamps = np.loadtxt(root / "poses" / f"{sequence}_times.txt", ndmin=1)
-    return Route(name, road_attitude(consistent_heights(bounded_grade(camera_to_lidar_poses(camera_poses, Tr)))), stamps)
+    return Route(
+        name, road_attitude(consistent_heights(bounded_grade(camera_to_lidar_poses(camera_poses, Tr)))), stamps
+    )
 
 
 def bounded_grade(poses: np.ndarray, max_grade: float = 0.2, noise: float = 0.005) -> np.ndarray:

@@ -22,7 +22,9 @@ class SensorProfile:
     max_range: float
     min_range: float = 0.9
     period: float = 0.1  # seconds per rotation (10 Hz)
-    range_noise: float = 0.01  # metres, 1 sigma (1 cm fits KITTI's ring histograms better than 2 cm: tools/bench_sim.py)
+    range_noise: float = (
+        0.01  # metres, 1 sigma (1 cm fits KITTI's ring histograms better than 2 cm: tools/bench_sim.py)
+    )
     dropout: float = 0.02  # share of returns lost at random
     faint_dropout: float = 0.25  # extra loss of dark, far returns (scales with (range / max_range)^2 / reflectance)
 
@@ -86,7 +88,11 @@ def measure(
     """
     n = t_hit.shape[0]
     hit = np.isfinite(t_hit) & (t_hit < sensor.max_range) & (t_hit > sensor.min_range)
-    faint = sensor.faint_dropout * (np.minimum(t_hit, sensor.max_range) / sensor.max_range) ** 2 / np.maximum(reflectance, 0.05)
+    faint = (
+        sensor.faint_dropout
+        * (np.minimum(t_hit, sensor.max_range) / sensor.max_range) ** 2
+        / np.maximum(reflectance, 0.05)
+    )
     keep = hit & (rng.random(n) > sensor.dropout + faint)
     ranges = t_hit + rng.normal(0.0, sensor.range_noise, n).astype(np.float32)
     intensity = np.clip(reflectance * (0.35 + 0.65 * np.abs(cos_incidence)), 0.0, 0.99).astype(np.float32)

@@ -95,7 +95,9 @@ class DriveSimulator:
         else:  # last scan: keep the previous motion
             delta, dt = inv(self.poses[index - 1]) @ start, self.stamps[index] - self.stamps[index - 1]
         fraction = self.sensor.column_times / (dt if dt > 0 else self.sensor.period)
-        rotations = Rotation.from_rotvec(fraction[:, None] * Rotation.from_matrix(delta[:3, :3]).as_rotvec()).as_matrix()
+        rotations = Rotation.from_rotvec(
+            fraction[:, None] * Rotation.from_matrix(delta[:3, :3]).as_rotvec()
+        ).as_matrix()
         return start[:3, :3] @ rotations, start[:3, 3] + (fraction[:, None] * delta[:3, 3]) @ start[:3, :3].T
 
     def scan(self, index: int) -> Frame:
@@ -106,7 +108,9 @@ class DriveSimulator:
         local = sensor.beam_directions  # (R, C, 3)
         rotations, origins = self._column_poses(index)
         # per column: (R, 3) beams @ R_c^T, batched over columns
-        directions = np.matmul(local.transpose(1, 0, 2), rotations.astype(np.float32).transpose(0, 2, 1)).transpose(1, 0, 2)
+        directions = np.matmul(local.transpose(1, 0, 2), rotations.astype(np.float32).transpose(0, 2, 1)).transpose(
+            1, 0, 2
+        )
         rays = np.concatenate([np.broadcast_to(origins.astype(np.float32), directions.shape), directions], axis=-1)
         rays = o3d.core.Tensor(np.ascontiguousarray(rays.reshape(-1, 6)))
         xy = self.poses[index, :2, 3]
@@ -204,7 +208,11 @@ def simulate_drive(
             frame = simulator.scan(int(index))
             cloud = np.column_stack([frame.points, frame.intensity]).astype(np.float32)
             cloud.tofile(sequence / "velodyne" / f"{written:06d}.bin")
-            np.savez(sequence / "fields" / f"{written:06d}.npz", ring=frame.ring.astype(np.uint8), time=frame.times.astype(np.float32))
+            np.savez(
+                sequence / "fields" / f"{written:06d}.npz",
+                ring=frame.ring.astype(np.uint8),
+                time=frame.times.astype(np.float32),
+            )
             points += len(frame)
             if on_scan is not None:
                 on_scan(written, frame, simulator.poses[index])
@@ -212,8 +220,15 @@ def simulate_drive(
         world_T_origin = simulator.poses[indices[0]]
         relative = inv(world_T_origin) @ simulator.poses[indices]
         (tmp / "poses" / "00.txt").write_text(_pose_lines(Tr @ relative @ np.linalg.inv(Tr)))  # exact identity first
-        (sequence / "times.txt").write_text("".join(f"{t:.6e}\n" for t in simulator.stamps[indices] - simulator.stamps[indices[0]]))
-        (sequence / "calib.txt").write_text("".join(f"{k}: {v}\n" for k, v in KITTI00_P.items()) + "Tr: " + " ".join(f"{v:.12e}" for v in Tr[:3].ravel()) + "\n")
+        (sequence / "times.txt").write_text(
+            "".join(f"{t:.6e}\n" for t in simulator.stamps[indices] - simulator.stamps[indices[0]])
+        )
+        (sequence / "calib.txt").write_text(
+            "".join(f"{k}: {v}\n" for k, v in KITTI00_P.items())
+            + "Tr: "
+            + " ".join(f"{v:.12e}" for v in Tr[:3].ravel())
+            + "\n"
+        )
         np.savetxt(tmp / "world_T_origin.txt", world_T_origin)
         meta = {
             "version": SIM_VERSION,

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import open3d as o3d
@@ -63,7 +63,7 @@ class MeshArrays:
     label: np.ndarray  # (F,) uint8
 
     @classmethod
-    def concatenate(cls, parts: list["MeshArrays"]) -> "MeshArrays":
+    def concatenate(cls, parts: list[MeshArrays]) -> MeshArrays:
         offsets = np.cumsum([0] + [len(p.vertices) for p in parts[:-1]])
         return cls(
             np.concatenate([p.vertices for p in parts]),
@@ -73,7 +73,7 @@ class MeshArrays:
         )
 
     @classmethod
-    def from_objects(cls, objects: list[Obj]) -> "MeshArrays":
+    def from_objects(cls, objects: list[Obj]) -> MeshArrays:
         return cls.concatenate(
             [
                 cls(o.vertices.astype(np.float32), o.triangles.astype(np.uint32),
@@ -115,7 +115,7 @@ def _inside_convex(polygon: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.all(cross > 0, axis=1) | np.all(cross < 0, axis=1)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _template(kind: str) -> tuple[np.ndarray, np.ndarray]:
     if kind == "sphere":
         mesh = o3d.geometry.TriangleMesh.create_sphere(radius=1.0, resolution=6)
@@ -228,7 +228,9 @@ class World:
         offset = edge + np.clip(distance - edge, *band)
         center = self.centreline[index, :2] + side * offset * normal
         # Heading modulo pi: a street driven the other way must build the same objects.
-        heading = float(np.mod(np.arctan2(self.tangent[index, 1], self.tangent[index, 0]) + np.pi / 2, np.pi) - np.pi / 2)
+        heading = float(
+            np.mod(np.arctan2(self.tangent[index, 1], self.tangent[index, 0]) + np.pi / 2, np.pi) - np.pi / 2
+        )
         return center, heading, side * normal
 
     def _clear_of_streets(self, footprint: np.ndarray, margin: float) -> bool:
@@ -279,7 +281,12 @@ class World:
                     out.append(Obj("building", ("building", ix, iy), *mesh, reflectance))
         rng = self._rng("wall", ix, iy, BLOCK_CELL)
         place = self._placement(rng, ix, iy, BLOCK_CELL, (2.0, 3.5))
-        u, length, height, reflectance = rng.random(), rng.uniform(4.0, 14.0), rng.uniform(0.8, 2.5), rng.uniform(0.15, 0.45)
+        u, length, height, reflectance = (
+            rng.random(),
+            rng.uniform(4.0, 14.0),
+            rng.uniform(0.8, 2.5),
+            rng.uniform(0.15, 0.45),
+        )
         if place is not None and u < self.district(place[0])["wall"]:
             center, heading, _ = place
             footprint = rectangle(center, heading, length, 0.25)
@@ -293,7 +300,13 @@ class World:
         # Trees line the sidewalk; the crown's size is the one thing that changes between sessions.
         rng = self._rng("tree", ix, iy, STREET_CELL)
         place = self._placement(rng, ix, iy, STREET_CELL, (1.0, 2.8))
-        u, trunk_h, trunk_r, crown_r, crown_z = rng.random(), rng.uniform(1.8, 3.5), rng.uniform(0.12, 0.3), rng.uniform(1.4, 3.8), rng.uniform(0.8, 1.3)
+        u, trunk_h, trunk_r, crown_r, crown_z = (
+            rng.random(),
+            rng.uniform(1.8, 3.5),
+            rng.uniform(0.12, 0.3),
+            rng.uniform(1.4, 3.8),
+            rng.uniform(0.8, 1.3),
+        )
         if place is not None and u < self.district(place[0])["tree"]:
             center = place[0]
             if self.session > 0:
@@ -311,14 +324,26 @@ class World:
         if place is not None and u < self.district(place[0])["pole"] and self._clear_of_streets(place[0][None], 0.3):
             center, heading, outward = place
             base = float(self.ground_height(center))
-            out.append(Obj("pole", ("pole", ix, iy), *scaled("cylinder", np.array([*center, base - 0.1]), np.array([pole_r, pole_r, pole_h])), 0.4))
+            out.append(
+                Obj(
+                    "pole",
+                    ("pole", ix, iy),
+                    *scaled("cylinder", np.array([*center, base - 0.1]), np.array([pole_r, pole_r, pole_h])),
+                    0.4,
+                )
+            )
             if has_sign:
                 plate = rectangle(center - outward * 0.1, heading, 0.7, 0.05)
                 out.append(Obj("sign", ("sign", ix, iy), *prism(plate, base + 2.2, base + 2.9), 0.95))
         # Parked cars along the curb (inside the road).
         rng = self._rng("car", ix, iy, STREET_CELL)
         place = self._placement(rng, ix, iy, STREET_CELL, (-1.3, -1.0))
-        u, length, width, reflectance = rng.random(), rng.uniform(3.9, 4.9), rng.uniform(1.65, 1.9), rng.uniform(0.2, 0.8)
+        u, length, width, reflectance = (
+            rng.random(),
+            rng.uniform(3.9, 4.9),
+            rng.uniform(1.65, 1.9),
+            rng.uniform(0.2, 0.8),
+        )
         if place is not None and u < self.district(place[0])["car"]:
             center, heading, _ = place
             if self.session > 0:
@@ -329,7 +354,14 @@ class World:
                 elif fate < 0.3:
                     center = center + shift * np.array([np.cos(heading), np.sin(heading)])  # moved along the curb
             if center is not None and self._clear_of_streets(rectangle(center, heading, length, width), -2.2):
-                out.append(Obj("parked_car", ("parked_car", ix, iy), *_car(center, heading, length, width, self.ground_height(center)), reflectance))
+                out.append(
+                    Obj(
+                        "parked_car",
+                        ("parked_car", ix, iy),
+                        *_car(center, heading, length, width, self.ground_height(center)),
+                        reflectance,
+                    )
+                )
         if self.session > 0:
             out += self._new_objects(ix, iy)
         return out
@@ -345,7 +377,11 @@ class World:
         if kind == 0:
             mesh = _car(center, heading, rng.uniform(3.9, 4.9), rng.uniform(1.65, 1.9), base)
         elif kind == 1:  # bin / container
-            mesh = prism(rectangle(center, heading, rng.uniform(0.8, 6.0), rng.uniform(0.8, 2.4)), base - 0.1, base + rng.uniform(1.0, 2.6))
+            mesh = prism(
+                rectangle(center, heading, rng.uniform(0.8, 6.0), rng.uniform(0.8, 2.4)),
+                base - 0.1,
+                base + rng.uniform(1.0, 2.6),
+            )
         else:  # construction barrier
             mesh = prism(rectangle(center, heading, rng.uniform(2.0, 6.0), 0.3), base - 0.1, base + 1.0)
         if not self._clear_of_streets(mesh[0][:, :2], -2.2):
@@ -359,7 +395,9 @@ class World:
         xy = np.column_stack([gx.ravel(), gy.ravel()]) + np.array(tile) * TILE
         vertices = np.column_stack([xy, self.ground_height(xy)]).astype(np.float32)
         a = (np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]).ravel()
-        triangles = np.vstack([np.column_stack([a, a + n, a + n + 1]), np.column_stack([a, a + n + 1, a + 1])]).astype(np.uint32)
+        triangles = np.vstack([np.column_stack([a, a + n, a + n + 1]), np.column_stack([a, a + n + 1, a + 1])]).astype(
+            np.uint32
+        )
         centroid = vertices[triangles].mean(axis=1)[:, :2]
         distance, _ = self.street_distance(centroid)
         edge = self.road_half_width(centroid)
@@ -420,7 +458,9 @@ def _cells(origin: np.ndarray, cell: float):
             yield ix, iy
 
 
-def _car(center: np.ndarray, heading: float, length: float, width: float, ground: float) -> tuple[np.ndarray, np.ndarray]:
+def _car(
+    center: np.ndarray, heading: float, length: float, width: float, ground: float
+) -> tuple[np.ndarray, np.ndarray]:
     ground = float(ground)
     body = prism(rectangle(center, heading, length, width), ground + 0.25, ground + 1.0)
     cabin = prism(rectangle(center - 0.1 * length * np.array([np.cos(heading), np.sin(heading)]), heading, length * 0.55, width * 0.9),
@@ -467,6 +507,8 @@ class DynamicAgents:
             if self.is_vehicle[k]:
                 vertices, triangles = _car(center[k], heading[k], self.size[k, 0], self.size[k, 1], ground)
             else:
-                vertices, triangles = prism(rectangle(center[k], heading[k], *self.size[k, :2]), ground, ground + self.size[k, 2])
+                vertices, triangles = prism(
+                    rectangle(center[k], heading[k], *self.size[k, :2]), ground, ground + self.size[k, 2]
+                )
             parts.append(Obj("dynamic", ("dynamic", int(k), 0), vertices, triangles, 0.5))
         return MeshArrays.from_objects(parts)
