@@ -13,8 +13,8 @@ from pathlib import Path
 import torch
 
 from locnet.config import ModelConfig, RepresentationConfig, TrainConfig
+from locnet.errors import InputError
 from locnet.model import LocNet
-from slam.types import DataError
 
 FORMAT_VERSION = 1
 
@@ -76,9 +76,9 @@ def load_checkpoint(path: Path) -> Checkpoint:
         raw = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for a corrupt file
         first_line = next(iter(str(exc).splitlines()), "")  # torch's messages run to a page of advice
-        raise DataError(f"{path}: not a LocNet checkpoint ({exc.__class__.__name__}: {first_line})") from None
+        raise InputError(f"{path}: not a LocNet checkpoint ({exc.__class__.__name__}: {first_line})") from None
     if not isinstance(raw, dict) or raw.get("format_version") != FORMAT_VERSION:
-        raise DataError(f"{path}: not a LocNet checkpoint of format version {FORMAT_VERSION}")
+        raise InputError(f"{path}: not a LocNet checkpoint of format version {FORMAT_VERSION}")
     return Checkpoint(
         representation=RepresentationConfig(**raw["representation"]),
         model_config=ModelConfig(**raw["model"]),

@@ -5,11 +5,13 @@ from __future__ import annotations
 from pydantic import BaseModel, ConfigDict, Field
 
 
-class _Section(BaseModel):
+class Section(BaseModel):
+    """A config section: unknown keys are errors, assignments are validated."""
+
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
 
-class RepresentationConfig(_Section):
+class RepresentationConfig(Section):
     """Ring histograms as in the paper (Sec. III-A) with the authors' front-end defaults."""
 
     buckets: int = Field(80, description="b: histogram buckets per ring")
@@ -19,7 +21,7 @@ class RepresentationConfig(_Section):
     rings: int = Field(64, description="N: rows of the image; scans with fewer rings are zero-padded")
 
 
-class ModelConfig(_Section):
+class ModelConfig(Section):
     """Siamese branch: conv 5x5 -> pool 2 -> conv 5x5 -> pool 2 -> FC -> fingerprint.
 
     The authors used 50 and 100 channels; the defaults are 16 and 32 so that training fits a 2-core CPU budget
@@ -35,7 +37,7 @@ class ModelConfig(_Section):
     )
 
 
-class TrainConfig(_Section):
+class TrainConfig(Section):
     margin: float = Field(12.0, description="contrastive-loss margin m (12 for KITTI in the paper)")
     positive_radius: float = Field(3.0, description="pairs closer than this (metres) are positives")
     negative_radius: float = Field(20.0, description="pairs farther than this (metres) are negatives")

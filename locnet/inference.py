@@ -1,12 +1,12 @@
-"""Fingerprinters: a scan -> a fixed-length vector whose Euclidean distance ranks places.
+"""Fingerprinters: a scan's points (and ring ids) -> a fixed-length vector whose Euclidean distance ranks places.
 
-``load_fingerprinter("locnet")`` wraps the trained branch G_W (default: the shipped data/locnet_weights.pt);
+``load_fingerprinter("locnet")`` wraps the trained branch G_W (default: the weights shipped with the package);
 the handcrafted methods (fast-histogram, scan-context, spin-image, esf) share the same interface.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -19,30 +19,23 @@ from locnet.baselines.spin_image import spin_image
 from locnet.checkpoint import file_sha256, load_checkpoint
 from locnet.config import RepresentationConfig
 from locnet.metrics import euclidean_pair_distances
-from locnet.representation import frame_representation
-from slam.types import Frame
+from locnet.representation import ring_histograms
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "data" / "locnet_weights.pt"
 METHODS = ("locnet", "fast-histogram", "scan-context", "spin-image", "esf")
 
 
 class Fingerprinter:
-    """Base: ``__call__(frame) -> (dim,)`` float32; ``describe``/``pair_distances`` serve the evaluation."""
+    """Base: ``__call__(points, ring) -> (dim,)`` float32 for points (M, 3) and ring ids (M,) (only LocNet reads
+    them); ``pair_distances`` serves the evaluation."""
 
     method: str
     dim: int
     weights_sha256: str | None = None
     suggested_threshold: float | None = None
 
-    def __call__(self, frame: Frame) -> np.ndarray:
+    def __call__(self, points: np.ndarray, ring: np.ndarray | None = None) -> np.ndarray:
         raise NotImplementedError
-
-    def batch(self, frames: Sequence[Frame]) -> np.ndarray:
-        return np.stack([self(frame) for frame in frames]) if len(frames) else np.empty((0, self.dim), np.float32)
-
-    def describe(self, frame: Frame) -> np.ndarray:
-        """The descriptor the method's own full comparison uses (the fingerprint, except for Scan Context)."""
-        return self(frame)
 
     def pair_distances(self, descriptors: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         return euclidean_pair_distances(descriptors, i, j)
@@ -63,8 +56,8 @@ class LocNetFingerprinter(Fingerprinter):
         if threads:
             torch.set_num_threads(threads)
 
-    def representation_of(self, frame: Frame) -> np.ndarray:
-        return frame_representation(frame, self.representation)
+    def representation_of(self, points: np.ndarray, ring: np.ndarray | None) -> np.ndarray:
+        return ring_histograms(points, ring, self.representation)
 
     @torch.no_grad()
     def batch_representations(self, images: np.ndarray, chunk: int = 512) -> np.ndarray:
@@ -74,13 +67,8 @@ class LocNetFingerprinter(Fingerprinter):
             return np.empty((0, self.dim), np.float32)
         return torch.cat([self.model(part) for part in images.split(chunk)]).numpy()
 
-    def __call__(self, frame: Frame) -> np.ndarray:
-        return self.batch_representations(self.representation_of(frame)[None])[0]
-
-    def batch(self, frames: Sequence[Frame]) -> np.ndarray:
-        if not len(frames):
-            return np.empty((0, self.dim), np.float32)
-        return self.batch_representations(np.stack([self.representation_of(f) for f in frames]))
+    def __call__(self, points: np.ndarray, ring: np.ndarray | None = None) -> np.ndarray:
+        return self.batch_representations(self.representation_of(points, ring)[None])[0]
 
 
 class HandcraftedFingerprinter(Fingerprinter):
@@ -89,33 +77,29 @@ class HandcraftedFingerprinter(Fingerprinter):
         self._describe_points = describe_points
         self.dim = int(describe_points(np.zeros((1, 3))).size)
 
-    def __call__(self, frame: Frame) -> np.ndarray:
-        return self._describe_points(frame.points)
+    def __call__(self, points: np.ndarray, ring: np.ndarray | None = None) -> np.ndarray:
+        return self._describe_points(points)
 
 
 class ScanContextFingerprinter(Fingerprinter):
-    """Fingerprint = ring key (kd-tree search); full descriptor + column-shift distance for the evaluation."""
+    """Fingerprint = ring key (kd-tree search); the evaluation compares full descriptors by column-shift distance."""
 
     method = "scan-context"
     dim = sc.RINGS
 
-    def __call__(self, frame: Frame) -> np.ndarray:
-        return sc.ring_key(sc.scan_context(frame.points))
-
-    def describe(self, frame: Frame) -> np.ndarray:
-        return sc.scan_context(frame.points)
+    def __call__(self, points: np.ndarray, ring: np.ndarray | None = None) -> np.ndarray:
+        return sc.ring_key(sc.scan_context(points))
 
     def pair_distances(self, descriptors: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         return sc.pair_distances(descriptors, i, j)
 
 
-def load_fingerprinter(method: str = "locnet", weights: Path | str | None = None, config=None) -> Fingerprinter:
-    """A fingerprinter by method name; ``weights`` None = the shipped data/locnet_weights.pt (LocNet only).
-
-    ``config`` (a PipelineConfig) supplies ``train.threads`` for torch.
-    """
+def load_fingerprinter(
+    method: str = "locnet", weights: Path | str | None = None, threads: int | None = None
+) -> Fingerprinter:
+    """A fingerprinter by method name; ``weights`` None = ``DEFAULT_WEIGHTS``, ``threads`` torch's CPU threads
+    (both LocNet only)."""
     if method == "locnet":
-        threads = config.train.threads if config is not None else None
         return LocNetFingerprinter(Path(weights) if weights else DEFAULT_WEIGHTS, threads)
     if method == "scan-context":
         return ScanContextFingerprinter()

@@ -12,16 +12,20 @@ from __future__ import annotations
 import numpy as np
 
 from locnet.config import RepresentationConfig
-from slam.types import DataError, Frame
+from locnet.errors import InputError
 
 
-def ring_histograms(points: np.ndarray, ring: np.ndarray, config: RepresentationConfig | None = None) -> np.ndarray:
+def ring_histograms(
+    points: np.ndarray, ring: np.ndarray | None, config: RepresentationConfig | None = None
+) -> np.ndarray:
     """(N, b) float32 image of a scan given its points (M, 3) and ring ids (M,)."""
     config = config or RepresentationConfig()
+    if ring is None:
+        raise InputError("no ring ids; LocNet needs the ring of every point")
     points = np.asarray(points)
     ring = np.asarray(ring)
     if points.ndim != 2 or points.shape[1] < 3 or ring.shape != (points.shape[0],):
-        raise DataError(f"ring histograms need points (M, 3) and ring (M,), got {points.shape} and {ring.shape}")
+        raise InputError(f"ring histograms need points (M, 3) and ring (M,), got {points.shape} and {ring.shape}")
     n_rings, buckets = config.rings, config.buckets
     keep = (points[:, 2] >= config.z_min) & (ring >= 0) & (ring < n_rings)
     # Dropped points go to an extra discard ring instead of being gathered out (a gather costs more than the rest).
@@ -51,13 +55,3 @@ def ring_histograms(points: np.ndarray, ring: np.ndarray, config: Representation
     counts = counts.reshape(n_rings + 1, buckets + 2)[:n_rings, 1:-1]
     image = counts / np.maximum(ring_size[:n_rings], 1)[:, None]
     return image.astype(np.float32)
-
-
-def frame_representation(frame: Frame, config: RepresentationConfig | None = None) -> np.ndarray:
-    """The image of one frame; the frame must carry ring ids (every loader fills them)."""
-    if frame.ring is None:
-        raise DataError(f"{frame.source or 'frame'}: no ring ids; LocNet needs the ring of every point")
-    try:
-        return ring_histograms(frame.points, frame.ring, config)
-    except DataError as exc:
-        raise DataError(f"{frame.source or 'frame'}: {exc}") from None

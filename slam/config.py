@@ -12,10 +12,10 @@ from typing import Literal
 import yaml
 from pydantic import Field
 
-from locnet.config import ModelConfig, RepresentationConfig, TrainConfig, _Section
+from locnet.config import ModelConfig, RepresentationConfig, Section, TrainConfig
 
 
-class DataConfig(_Section):
+class DataConfig(Section):
     min_points: int = Field(100, description="scans with fewer valid points are bad input")
     on_bad_frame: Literal["error", "skip"] = Field(
         "error", description="error: stop naming the frame; skip: log and go on"
@@ -26,7 +26,7 @@ class DataConfig(_Section):
     frame_period: float = Field(0.1, description="seconds between frames when the log has no timestamps")
 
 
-class SimConfig(_Section):
+class SimConfig(Section):
     route: str = Field("town", description="built-in route name, kittiXX, or a KITTI/TUM trajectory file")
     sensor: Literal["hdl64", "vlp16", "os1-128"] = "hdl64"
     session: int = Field(0, description="0: mapping drive; k > 0: a later drive with documented changes")
@@ -35,7 +35,7 @@ class SimConfig(_Section):
     lateral_offset: float = Field(0.3, description="max lateral offset of the driving line in sessions k > 0 (m)")
 
 
-class OdometryConfig(_Section):
+class OdometryConfig(Section):
     """KISS-ICP settings (their names); ``max_range``/``min_range`` come from ``data`` when unset."""
 
     voxel_size: float | None = Field(None, description="KISS-ICP voxel size; None: max_range / 100")
@@ -68,7 +68,7 @@ class OdometryConfig(_Section):
     )
 
 
-class KeyframeConfig(_Section):
+class KeyframeConfig(Section):
     distance: float = Field(3.0, description="new keyframe after this much travel (metres)")
     rotation_deg: float = Field(15.0, description="... or this much rotation (degrees)")
     submap_frames: int = Field(5, description="scans accumulated into each keyframe's local submap")
@@ -76,7 +76,7 @@ class KeyframeConfig(_Section):
     submap_max_range: float = Field(50.0, description="scan points farther than this stay out of submaps (metres)")
 
 
-class LoopConfig(_Section):
+class LoopConfig(Section):
     exclude_recent_distance: float = Field(
         30.0, description="keyframes within this much travelled distance of the query are not candidates (m)"
     )
@@ -88,7 +88,7 @@ class LoopConfig(_Section):
     )
 
 
-class VerificationConfig(_Section):
+class VerificationConfig(Section):
     yaw_steps: int = Field(36, description="coarse yaw search steps before ICP (LocNet is rotation invariant)")
     yaw_hypotheses: int = Field(2, description="best coarse yaws refined by ICP")
     coarse_samples: int = Field(2000, description="query points scored per coarse yaw")
@@ -118,7 +118,7 @@ class VerificationConfig(_Section):
     stability_tolerance_deg: float = Field(1.0, description="... and this (deg)")
 
 
-class GraphConfig(_Section):
+class GraphConfig(Section):
     odometry_sigma_t: float = 0.05
     odometry_sigma_r_deg: float = 0.5
     loop_sigma_t: float = 0.2
@@ -130,13 +130,13 @@ class GraphConfig(_Section):
     batch_optimizer: Literal["lm", "gnc"] = Field("lm", description="final batch optimizer: lm (robust kernel) or gnc")
 
 
-class MapConfig(_Section):
+class MapConfig(Section):
     map_voxel: float = Field(0.5, description="voxel size of the global map cloud (metres)")
     fingerprint_method: str = Field("locnet", description="locnet | fast-histogram | scan-context | spin-image | esf")
     weights: Path | None = Field(None, description="LocNet weights; None: the shipped data/locnet_weights.pt")
 
 
-class RelocConfig(_Section):
+class RelocConfig(Section):
     particles: int = 2000
     top_k: int = Field(
         1,
@@ -233,7 +233,7 @@ class RelocConfig(_Section):
     seed: int = 0
 
 
-class VizConfig(_Section):
+class VizConfig(Section):
     rerun: str = Field("off", description="off | spawn | save:PATH.rrd | PATH.rrd | connect[:ADDR]")
     scan_every: int = Field(
         5, ge=1, description="at most one scan cloud per n frames (trajectories are logged every frame)"
@@ -248,7 +248,7 @@ class VizConfig(_Section):
     heading_arrows: int = Field(100, ge=0, description="yaw arrows drawn for this many of the heaviest particles")
 
 
-class EvalConfig(_Section):
+class EvalConfig(Section):
     distances: list[float] = Field([2.0, 3.0, 5.0, 10.0], description="p: true match within p metres")
     exclude_window_s: float = Field(30.0, description="pairs closer in time than this are not matched (s)")
     seed: int = Field(0, description="world seed of the simulated evaluation drives (training uses other seeds)")
@@ -265,7 +265,7 @@ class EvalConfig(_Section):
     )
 
 
-class PipelineConfig(_Section):
+class PipelineConfig(Section):
     data: DataConfig = DataConfig()
     sim: SimConfig = SimConfig()
     odometry: OdometryConfig = OdometryConfig()

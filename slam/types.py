@@ -10,8 +10,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from locnet.errors import InputError
 
-class DataError(ValueError):
+
+class DataError(InputError):
     """Bad input: names the file (and frame) and what is wrong with it."""
 
 

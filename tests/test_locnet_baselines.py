@@ -9,7 +9,6 @@ from locnet.baselines.fast_histogram import fast_histogram
 from locnet.baselines.spin_image import spin_image
 from locnet.index import FingerprintIndex
 from locnet.inference import load_fingerprinter
-from slam.types import Frame
 
 
 def yaw(points, angle):
@@ -59,11 +58,10 @@ def test_scan_context_grid_and_shift_distance(scene):
 
 
 def test_handcrafted_fingerprinters_share_the_interface(scene):
-    frame = Frame(scene, 0.0)
     for method, dim in (("fast-histogram", 80), ("spin-image", 200), ("esf", 192), ("scan-context", 20)):
         fp = load_fingerprinter(method)
         assert fp.dim == dim and fp.weights_sha256 is None and fp.suggested_threshold is None
-        assert fp(frame).shape == (dim,) and fp.batch([frame, frame]).shape == (2, dim)
+        assert fp(scene).shape == (dim,)
     with pytest.raises(ValueError, match="unknown fingerprint method"):
         load_fingerprinter("sift")
 

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from locnet.inference import DEFAULT_WEIGHTS, load_fingerprinter
-from slam.types import Frame
 
 KITTI = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti" / "sequences" / "00" / "velodyne"
 
@@ -23,7 +22,7 @@ def fingerprints():
     out = {}
     for frame_id in (0, 1, 94, 95, 198, 199):
         points = np.fromfile(KITTI / f"{frame_id:06d}.bin", dtype=np.float32).reshape(-1, 4)[:, :3].astype(np.float64)
-        out[frame_id] = fingerprinter(Frame(points, 0.0, ring=recover_rings(points, expected_rings=64)[0]))
+        out[frame_id] = fingerprinter(points, recover_rings(points, expected_rings=64)[0])
     return out
 
 

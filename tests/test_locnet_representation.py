@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from locnet.config import RepresentationConfig
-from locnet.representation import frame_representation, ring_histograms
+from locnet.errors import InputError
+from locnet.representation import ring_histograms
+from slam.fingerprints import frame_representation
 from slam.types import DataError, Frame
 
 KITTI = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti" / "sequences" / "00" / "velodyne"
@@ -49,8 +51,10 @@ def test_point_order_does_not_matter():
 def test_frame_without_ring_is_bad_input():
     with pytest.raises(DataError, match="scan7"):
         frame_representation(Frame(np.zeros((10, 3)), 0.0, source="scan7"))
-    with pytest.raises(DataError, match="ring"):
+    with pytest.raises(InputError, match="ring"):
         ring_histograms(np.zeros((10, 3)), np.zeros(9))
+    with pytest.raises(InputError, match="ring"):
+        ring_histograms(np.zeros((10, 3)), None)
 
 
 def read_kitti(name: str):

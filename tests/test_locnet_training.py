@@ -7,6 +7,7 @@ import torch
 from locnet.checkpoint import load_checkpoint, resume_path
 from locnet.config import ModelConfig, RepresentationConfig, TrainConfig
 from locnet.dataset import TrainingSet
+from locnet.errors import InputError
 from locnet.inference import load_fingerprinter
 from locnet.losses import contrastive_loss
 from locnet.model import LocNet, Siamese
@@ -104,11 +105,9 @@ def test_training_is_seeded_resumable_and_calibrated(tmp_path):
 
 
 def test_bad_weights_file_is_a_clear_error(tmp_path):
-    from slam.types import DataError
-
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint")
-    with pytest.raises(DataError, match="bad.pt"):
+    with pytest.raises(InputError, match="bad.pt"):
         load_fingerprinter("locnet", bad)
     with pytest.raises(FileNotFoundError):
         load_fingerprinter("locnet", tmp_path / "missing.pt")

@@ -7,11 +7,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 from typer.testing import CliRunner
 
-from locnet.inference import load_fingerprinter
 from slam.cli import app
 from slam.config import load_config
 from slam.datasets.base import FrameRange
 from slam.datasets.registry import open_drive_log
+from slam.fingerprints import load_fingerprinter
 from slam.map_io import load_prior_map
 from slam.mapping import MappingPipeline
 from slam.odometry import Odometry, deskew_scan, scaled_motion

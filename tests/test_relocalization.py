@@ -182,7 +182,7 @@ def town_map(tmp_path_factory):
     """220 m of the town route mapped from session 0's scans at their true poses (a perfect mapping run)."""
     import open3d as o3d
 
-    from locnet.inference import load_fingerprinter
+    from slam.fingerprints import load_fingerprinter
     from slam.map_io import PriorMap
     from slam.odometry import deskew_scan
     from slam.sim.routes import load_route

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from locnet.inference import load_fingerprinter
 from slam.config import load_config
 from slam.datasets.base import FrameRange
 from slam.datasets.registry import open_drive_log
+from slam.fingerprints import load_fingerprinter
 from slam.mapping import MappingPipeline
 from slam.run_reports import write_mapping_report
 from slam.sim import simulate_drive

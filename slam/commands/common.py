@@ -9,8 +9,8 @@ import yaml
 from pydantic import ValidationError
 from rich.console import Console
 
+from locnet.errors import InputError
 from slam.config import PipelineConfig, load_config
-from slam.types import DataError
 
 console = Console(stderr=True)
 
@@ -48,8 +48,9 @@ def fail(message: str, code: int = 2):
 
 
 def run_guarded(fn, *args, **kwargs):
-    """Run a pipeline step; bad input becomes a one-line error instead of a traceback."""
+    """Run a pipeline step; bad input (slam's DataError builds on locnet's InputError) becomes a one-line error
+    instead of a traceback."""
     try:
         return fn(*args, **kwargs)
-    except (DataError, FileNotFoundError) as exc:
+    except (InputError, FileNotFoundError) as exc:
         fail(str(exc))

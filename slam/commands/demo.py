@@ -75,9 +75,9 @@ def command(
     sets: list[str] = SetOption,
 ) -> None:
     """Simulate the built-in town, map session 0, relocalize session 1 (no initial pose), write a report."""
-    from locnet.inference import load_fingerprinter
     from slam.config import save_config
     from slam.datasets import open_drive_log
+    from slam.fingerprints import load_fingerprinter
     from slam.map_io import load_prior_map
     from slam.mapping import MappingPipeline
     from slam.relocalization.pipeline import RelocalizationPipeline

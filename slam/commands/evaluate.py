@@ -37,7 +37,8 @@ def command(
     sets: list[str] | None = SetOption,
 ) -> None:
     """F1max over exhaustive pair matching (Tables I, II), PR curves and localization probability (Fig. 4)."""
-    from locnet.evaluate import LABELS, Evaluation, write_outputs
+    from locnet.evaluate import LABELS
+    from slam.paper_evaluation import Evaluation, write_outputs
 
     config = make_config(config_path, sets)
     try:

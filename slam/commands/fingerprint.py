@@ -34,9 +34,9 @@ def command(
     sets: list[str] | None = SetOption,
 ) -> None:
     """Compute a global fingerprint of every selected scan (LocNet or a handcrafted baseline)."""
-    from locnet.inference import load_fingerprinter
     from slam.datasets.base import FrameRange
     from slam.datasets.registry import open_drive_log
+    from slam.fingerprints import load_fingerprinter
 
     config = make_config(config_path, sets)
     try:

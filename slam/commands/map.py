@@ -67,9 +67,9 @@ def command(
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing prior map at --out."),
 ) -> None:
     """Build a prior map: KISS-ICP odometry, keyframes, LocNet loop candidates, ICP verification, GTSAM graph."""
-    from locnet.inference import load_fingerprinter
     from slam.datasets import open_drive_log
     from slam.datasets.base import FrameRange, SubsetLog
+    from slam.fingerprints import load_fingerprinter
     from slam.map_io import MapError, check_target
     from slam.mapping import MappingPipeline
     from slam.viz import make_visualizer

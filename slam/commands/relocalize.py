@@ -81,8 +81,8 @@ def command(
     rerun: str = RerunOption,
 ) -> None:
     """Localize a new drive in a prior map: MCL on LocNet matches, ICP refinement, then tracking."""
-    from locnet.inference import load_fingerprinter
     from slam.datasets import open_drive_log
+    from slam.fingerprints import load_fingerprinter
     from slam.map_io import load_prior_map
     from slam.relocalization.pipeline import RelocalizationPipeline
     from slam.viz import make_visualizer

@@ -45,10 +45,11 @@ def command(
     sets: list[str] | None = SetOption,
 ) -> None:
     """Train LocNet (contrastive loss on mined pairs) and write a calibrated, resumable checkpoint."""
-    from locnet.dataset import DEFAULT_CACHE, TrainingSet, cache_representations
+    from locnet.dataset import TrainingSet
     from locnet.train import Trainer
     from slam.datasets.base import FrameRange
     from slam.datasets.registry import open_drive_log
+    from slam.representation_cache import DEFAULT_CACHE, cache_representations
 
     config = make_config(config_path, sets)
     total_epochs = epochs or config.train.epochs

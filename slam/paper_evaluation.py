@@ -1,0 +1,225 @@
+"""The paper's place-recognition evaluation (Sec. IV-B, IV-C) on simulated scans along real KITTI trajectories.
+
+Protocol (documented choices):
+- Drives: the simulator's worlds around the real KITTI ground-truth trajectories 00/02/05/06/08 (HDL-64,
+  session 0, world seed ``eval.seed``), every ``eval.frame_step``-th scan. Training used other worlds. The routes
+  keep KITTI's x, y and heading; heights agree at revisits and the sensor sits level on the simulated road
+  (``slam.sim.routes``): with KITTI's raw heights and attitude, revisits of 02 and 08 saw different worlds.
+- Table I/II: exhaustive matching of all scan pairs of one drive except those closer in time than
+  ``eval.exclude_window_s``; a pair is a true match when the poses are within p metres; a pair is predicted a
+  match when D_W <= tau; F1max over all tau. Scan Context uses its own column-shift distance, the other
+  methods the Euclidean distance of their fingerprints.
+- YQ21-like column: map = session 0, queries = session 1 of trajectory 00 with ``eval.cross_session_sensor``
+  (VLP-16); all query x map pairs are compared (different drives: no time window).
+- Fig. 4: map = session 0, queries = session 1 of 00 (HDL-64). A query is localized when its nearest map
+  fingerprint lies within ``eval.localization_p`` metres; for every start scan we measure the distance
+  travelled until the first localized query, and plot the share of starts localized within x metres.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from locnet.config import RepresentationConfig
+from locnet.evaluate import (
+    HANDCRAFTED,
+    LABELS,
+    cross_session_distances,
+    localization_probability,
+    within_drive_curves,
+)
+from locnet.inference import load_fingerprinter
+from locnet.metrics import precision_recall
+from slam.fingerprints import frame_representation
+from slam.representation_cache import DEFAULT_CACHE
+from slam.sim.routes import load_route
+from slam.sim.simulate import SIM_VERSION, DriveSimulator
+
+
+@dataclass(frozen=True)
+class Drive:
+    route: str
+    sensor: str
+    session: int
+    seed: int
+    step: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.route}-{self.sensor}-s{self.session}-seed{self.seed}-step{self.step}"
+
+
+def drive_descriptors(drive: Drive, representation: RepresentationConfig, cache_dir: Path,
+                      on_scan: Callable[[int, int], None] | None = None) -> dict:  # fmt: skip
+    """Simulate ``drive`` once and cache, per scan, the LocNet image, every baseline descriptor and the pose."""
+    route = load_route(drive.route)
+    # The route's poses are part of the key: a corrected trajectory must not reuse scans of the old one.
+    key = hashlib.sha1(
+        json.dumps([drive.name, SIM_VERSION, representation.model_dump()]).encode() + route.poses.tobytes()
+    )
+    path = Path(cache_dir) / "eval" / f"{drive.name}-{key.hexdigest()[:12]}.npz"
+    if path.is_file():
+        return dict(np.load(path))
+    simulator = DriveSimulator(route.poses, drive.sensor, drive.session, drive.seed, route.stamps)
+    indices = np.arange(0, len(route), drive.step)
+    columns: dict[str, list] = {"locnet": [], **{m: [] for m in HANDCRAFTED}}
+    for k, index in enumerate(indices):
+        frame = simulator.scan(int(index))
+        columns["locnet"].append(frame_representation(frame, representation))
+        for method, describe in HANDCRAFTED.items():
+            columns[method].append(describe(frame.points))
+        if on_scan:
+            on_scan(k + 1, len(indices))
+    out = {m: np.stack(v) for m, v in columns.items()}
+    out["positions"] = simulator.poses[indices, :3, 3]
+    out["stamps"] = simulator.stamps[indices]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.stem + ".partial.npz")
+    np.savez_compressed(partial, **out)
+    partial.rename(path)
+    return out
+
+
+@dataclass
+class EvaluationResult:
+    table1: dict  # method -> {p: F1max} on 00
+    table2: dict  # method -> {column: F1max at p = 3 m}
+    curves: dict  # (column, method) -> PRCurve at p = 3 m
+    localization: dict  # method -> (x, probability, share of localized queries)
+    scans: dict  # column -> number of scans
+
+
+class Evaluation:
+    """The paper's evaluation as a recipe: simulate (cached) -> describe -> match -> tables and figures."""
+
+    def __init__(self, config, weights: Path | None = None, cache_dir: Path | None = None):
+        self.config = config
+        self.eval = config.eval
+        self.cache_dir = Path(cache_dir or DEFAULT_CACHE)
+        self.fingerprinters = {
+            m: load_fingerprinter(m, weights if m == "locnet" else None, config.train.threads)
+            for m in self.eval.methods
+        }
+        locnet = self.fingerprinters.get("locnet")
+        self.representation = locnet.representation if locnet else config.representation
+
+    def drive(self, route: str, sensor: str = "hdl64", session: int = 0, on_scan=None) -> dict:
+        return drive_descriptors(Drive(route, sensor, session, self.eval.seed, self.eval.frame_step),
+                                 self.representation, self.cache_dir, on_scan)  # fmt: skip
+
+    def run(self, on_stage: Callable[[str], Callable | None] = lambda name: None) -> EvaluationResult:
+        e = self.eval
+        three = 3.0
+        result = EvaluationResult({}, {}, {}, {}, {})
+        for sequence in e.sequences:
+            data = self.drive(f"kitti{sequence}", on_scan=on_stage(f"simulate kitti{sequence} hdl64 s0"))
+            result.scans[sequence] = len(data["stamps"])
+            for method, fp in self.fingerprinters.items():
+                curves = within_drive_curves(fp, method, data, sorted(set(e.distances) | {three}), e.exclude_window_s)
+                if sequence == "00":
+                    result.table1[method] = {p: curves[p].f1max for p in e.distances}
+                result.table2.setdefault(method, {})[f"Seq {sequence}"] = curves[three].f1max
+                result.curves[(f"Seq {sequence}", method)] = curves[three]
+        if "00" in e.sequences:
+            self._cross_session(result, on_stage)
+        return result
+
+    def _cross_session(self, result: EvaluationResult, on_stage) -> None:
+        e = self.eval
+        column = f"00 {e.cross_session_sensor} s0/s1"
+        settings = [(e.cross_session_sensor, column), ("hdl64", None)]
+        for sensor, name in settings:
+            map_data = self.drive("kitti00", sensor, 0, on_stage(f"simulate kitti00 {sensor} s0"))
+            query_data = self.drive("kitti00", sensor, 1, on_stage(f"simulate kitti00 {sensor} s1"))
+            metric = np.linalg.norm(query_data["positions"][:, None, :] - map_data["positions"][None, :, :], axis=2)
+            for method, fp in self.fingerprinters.items():
+                d = cross_session_distances(fp, method, map_data, query_data)
+                if name:  # the YQ21-like column of Table II
+                    curve = precision_recall(d.ravel(), metric.ravel() <= 3.0)
+                    result.table2[method][name] = curve.f1max
+                    result.curves[(name, method)] = curve
+                    result.scans[name] = len(query_data["stamps"])
+                else:  # Fig. 4 on 00 (HDL-64)
+                    result.localization[method] = localization_probability(
+                        d, map_data["positions"], query_data["positions"], e.localization_p
+                    )
+
+
+def markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
+
+
+def write_outputs(result: EvaluationResult, config, out: Path, seconds: dict) -> dict[str, Path]:
+    """tables.md, results.csv, pr_curves.png, localization.png and report.md under ``out``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    e = config.eval
+    methods = list(result.table2)
+    t1 = markdown_table(["Methods"] + [f"p={p:g}m" for p in e.distances],
+                        [[LABELS[m]] + [f"{result.table1[m][p]:.3f}" for p in e.distances] for m in result.table1])  # fmt: skip
+    columns = list(next(iter(result.table2.values())))
+    t2 = markdown_table(
+        ["Methods"] + columns, [[LABELS[m]] + [f"{result.table2[m][c]:.3f}" for c in columns] for m in methods]
+    )
+    tables = (f"**Table I** F1max on simulated 00 (HDL-64, every {e.frame_step}th scan) with different p\n\n{t1}\n\n"
+              f"**Table II** F1max at p = 3 m\n\n{t2}\n")  # fmt: skip
+    (out / "tables.md").write_text(tables)
+    with open(out / "results.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["table", "method", "setting", "p_m", "f1max"])
+        for m, row in result.table1.items():
+            writer.writerows([["I", m, "Seq 00", p, f"{v:.4f}"] for p, v in row.items()])
+        for m, row in result.table2.items():
+            writer.writerows([["II", m, c, 3.0, f"{v:.4f}"] for c, v in row.items()])
+
+    fig, axes = plt.subplots(1, len(columns), figsize=(4 * len(columns), 4), squeeze=False)
+    for ax, column in zip(axes[0], columns):
+        for m in methods:
+            curve = result.curves[(column, m)]
+            ax.plot(curve.recall, curve.precision, label=f"{LABELS[m]} (F1max {curve.f1max:.2f})")
+        ax.set(title=f"{column}, p = 3 m", xlabel="recall", ylabel="precision", xlim=(0, 1), ylim=(0, 1.02))
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(out / "pr_curves.png", dpi=110)
+    plt.close(fig)
+    paths = {"tables": out / "tables.md", "csv": out / "results.csv", "pr": out / "pr_curves.png"}
+    fig4 = ""
+    if result.localization:
+        fig, ax = plt.subplots(figsize=(5.5, 4))
+        for m, (x, prob, share) in result.localization.items():
+            ax.plot(x, 100 * prob, label=f"{LABELS[m]} ({100 * share:.0f}% of queries localized)")
+        ax.set(xlabel="distance travelled (m)", ylabel="localization probability (%)", ylim=(0, 101),
+               title=f"Localizing in map 00 (s0) from s1, success within {e.localization_p:g} m")  # fmt: skip
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="lower right")
+        fig.tight_layout()
+        fig.savefig(out / "localization.png", dpi=110)
+        plt.close(fig)
+        paths["localization"] = out / "localization.png"
+        rows = [[LABELS[m], *(f"{100 * prob[np.searchsorted(x, d)]:.1f}%" for d in (0, 5, 10, 20))]
+                for m, (x, prob, _) in result.localization.items()]  # fmt: skip
+        fig4 = (
+            "**Fig. 4** localization probability after travelling x m\n\n"
+            + markdown_table(["Methods", "0 m", "5 m", "10 m", "20 m"], rows)
+            + "\n\n![localization](localization.png)\n"
+        )
+    scans = ", ".join(f"{k}: {v}" for k, v in result.scans.items())
+    timing = ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items())
+    report = (f"# LocNet evaluation\n\n{(__doc__ or '').strip()}\n\nScans per setting: {scans}.\nTimings: {timing}.\n\n"
+              f"{tables}\n![precision-recall](pr_curves.png)\n\n{fig4}")  # fmt: skip
+    (out / "report.md").write_text(report)
+    paths["report"] = out / "report.md"
+    return paths

@@ -1,0 +1,21 @@
+"""The edges between the packages: locnet is a library of arrays in, fingerprints out, and imports no slam."""
+
+import pkgutil
+import subprocess
+import sys
+
+import locnet
+
+
+def test_no_locnet_module_imports_slam():
+    modules = sorted(m.name for m in pkgutil.walk_packages(locnet.__path__, "locnet."))
+    assert {"locnet.inference", "locnet.train", "locnet.evaluate", "locnet.dataset", "locnet.baselines"} <= set(modules)
+    script = (
+        "import importlib, sys\n"
+        f"for name in {['locnet', *modules]!r}:\n"
+        "    importlib.import_module(name)\n"
+        "    leaked = [m for m in sys.modules if m == 'slam' or m.startswith('slam.')]\n"
+        "    assert not leaked, f'{name} imported {leaked}'\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
