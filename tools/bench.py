@@ -40,11 +40,10 @@ from bench_mapping import loop_precision, odometry_only, trajectory_figures  # n
 from peers import kiss_slam_peer, map_closures_peer, peak_rss, read_into_page_cache, within_gate  # noqa: E402,F401 (within_gate: tests)
 
 from locnet.index import FingerprintIndex  # noqa: E402
-from locnet.inference import load_fingerprinter  # noqa: E402
-from locnet.representation import frame_representation  # noqa: E402
 from slam.config import PipelineConfig, load_config, save_config  # noqa: E402
 from slam.datasets.base import FrameRange, SubsetLog  # noqa: E402
 from slam.datasets.registry import open_drive_log  # noqa: E402
+from slam.fingerprints import frame_representation, load_fingerprinter  # noqa: E402
 from slam.map_io import load_prior_map  # noqa: E402
 from slam.mapping import MappingPipeline, MappingResult  # noqa: E402
 from slam.pose_graph import PoseGraph  # noqa: E402

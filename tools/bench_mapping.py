@@ -44,10 +44,10 @@ from scipy.spatial import cKDTree
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling peers.py
 from peers import kiss_slam_peer, map_closures_peer, peak_rss, read_into_page_cache  # noqa: E402
 
-from locnet.inference import load_fingerprinter  # noqa: E402
 from slam.config import load_config  # noqa: E402
 from slam.datasets.base import FrameRange  # noqa: E402
 from slam.datasets.registry import open_drive_log  # noqa: E402
+from slam.fingerprints import load_fingerprinter  # noqa: E402
 from slam.mapping import MappingPipeline  # noqa: E402
 from slam.metrics import absolute_trajectory_error, kitti_drift  # noqa: E402
 from slam.odometry import Odometry  # noqa: E402

@@ -48,9 +48,9 @@ def main() -> None:
     parser.add_argument("--map-out", type=Path, help="keep the prior map here (e.g. for tools/bench_reloc.py)")
     args = parser.parse_args()
 
-    from locnet.inference import load_fingerprinter
     from slam.config import load_config
     from slam.datasets.registry import open_drive_log
+    from slam.fingerprints import load_fingerprinter
     from slam.mapping import MappingPipeline
 
     workdir = Path(tempfile.mkdtemp(prefix="bench_memory-"))

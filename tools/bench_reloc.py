@@ -28,10 +28,11 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 
-from locnet.inference import DEFAULT_WEIGHTS, load_fingerprinter
+from locnet.inference import DEFAULT_WEIGHTS
 from slam.config import PipelineConfig, RelocConfig
 from slam.datasets import open_drive_log
 from slam.datasets.base import FrameRange
+from slam.fingerprints import load_fingerprinter
 from slam.map_io import PriorMap, load_prior_map
 from slam.odometry import Odometry
 from slam.relocalization.pipeline import (
