@@ -7,6 +7,7 @@ the handcrafted methods (fast-histogram, scan-context, spin-image, esf) share th
 from __future__ import annotations
 
 from collections.abc import Callable
+from importlib.resources import as_file, files
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,8 @@ from locnet.config import RepresentationConfig
 from locnet.metrics import euclidean_pair_distances
 from locnet.representation import ring_histograms
 
-DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "data" / "locnet_weights.pt"
+# Package data (pyproject.toml), so that every install has them; reproduce with tools/train_weights.sh.
+DEFAULT_WEIGHTS = files("locnet") / "weights" / "locnet_weights.pt"
 METHODS = ("locnet", "fast-histogram", "scan-context", "spin-image", "esf")
 
 
@@ -100,7 +102,10 @@ def load_fingerprinter(
     """A fingerprinter by method name; ``weights`` None = ``DEFAULT_WEIGHTS``, ``threads`` torch's CPU threads
     (both LocNet only)."""
     if method == "locnet":
-        return LocNetFingerprinter(Path(weights) if weights else DEFAULT_WEIGHTS, threads)
+        if weights:
+            return LocNetFingerprinter(Path(weights), threads)
+        with as_file(DEFAULT_WEIGHTS) as path:  # a real file also where the package is not one (a zip)
+            return LocNetFingerprinter(path, threads)
     if method == "scan-context":
         return ScanContextFingerprinter()
     handcrafted = {"fast-histogram": fast_histogram, "spin-image": spin_image, "esf": esf}

@@ -133,7 +133,7 @@ class GraphConfig(Section):
 class MapConfig(Section):
     map_voxel: float = Field(0.5, description="voxel size of the global map cloud (metres)")
     fingerprint_method: str = Field("locnet", description="locnet | fast-histogram | scan-context | spin-image | esf")
-    weights: Path | None = Field(None, description="LocNet weights; None: the shipped data/locnet_weights.pt")
+    weights: Path | None = Field(None, description="LocNet weights file; None: the weights shipped with locnet")
 
 
 class RelocConfig(Section):

@@ -39,4 +39,4 @@ def test_shipped_weights_metadata():
         pytest.skip(f"shipped weights {DEFAULT_WEIGHTS} not built yet (tools/train_weights.sh)")
     fingerprinter = load_fingerprinter("locnet")
     assert fingerprinter.dim == 20 and fingerprinter.suggested_threshold > 0
-    assert DEFAULT_WEIGHTS.stat().st_size < 5e6
+    assert len(DEFAULT_WEIGHTS.read_bytes()) < 5e6

@@ -3,8 +3,12 @@
 import pkgutil
 import subprocess
 import sys
+from pathlib import Path
+
+import pytest
 
 import locnet
+from locnet.inference import DEFAULT_WEIGHTS
 
 
 def test_no_locnet_module_imports_slam():
@@ -19,3 +23,13 @@ def test_no_locnet_module_imports_slam():
     )
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
+
+
+def test_shipped_weights_are_declared_package_data():
+    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+    root = Path(__file__).resolve().parents[1]
+    declared = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["locnet"]
+    package = Path(locnet.__file__).parent
+    assert all((package / name).is_file() for name in declared), declared
+    assert Path(str(DEFAULT_WEIGHTS)) == package / "weights" / "locnet_weights.pt"
+    assert "weights/locnet_weights.pt" in declared

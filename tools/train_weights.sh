@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Reproduces data/locnet_weights.pt: simulate the training drives (procedural worlds, never the evaluation
+# Reproduces locnet/weights/locnet_weights.pt (package data): simulate the training drives (procedural worlds, never the evaluation
 # routes), then train LocNet on them. HDL-64 and VLP-16 drives train one set of weights: VLP-16 scans fill
 # rings 0-15 of the 64-row image (the rest stay zero), so the same network serves both sensors.
 # Usage: tools/train_weights.sh [WORK_DIR]   (default /tmp/locnet_train; ~2 MB per simulated scan)
@@ -16,5 +16,6 @@ simulate() {  # route seed sensor session
 }
 for seed in 11 12 13; do for session in 0 1; do simulate procedural "$seed" hdl64 "$session"; done; done
 for session in 0 1; do simulate procedural 14 vlp16 "$session"; done
-"$SLAM" train "${DATA[@]}" --out data/locnet_weights.pt   # writes data/locnet_weights.yaml (its config)
-rm -f data/locnet_weights.resume.pt   # optimizer state for --resume: not shipped
+OUT=locnet/weights/locnet_weights.pt
+"$SLAM" train "${DATA[@]}" --out "$OUT"   # writes locnet/weights/locnet_weights.yaml (its config) too
+rm -f "${OUT%.pt}.resume.pt"   # optimizer state for --resume: not shipped

@@ -28,7 +28,7 @@ def command(
         ..., "--out", "-o", help="Output folder: report.md, tables.md, results.csv, *.png, config.yaml."
     ),
     weights: Path | None = typer.Option(
-        None, "--weights", help="LocNet weights (default: the shipped data/locnet_weights.pt)."
+        None, "--weights", help="LocNet weights (default: the weights shipped with locnet)."
     ),
     cache: Path | None = typer.Option(
         None, "--cache", help="Cache of simulated-drive descriptors (default ~/.cache/locnet-slam)."

@@ -28,7 +28,7 @@ def command(
     method: str = typer.Option("locnet", "--method", help="locnet | fast-histogram | scan-context | spin-image | esf"),
     frames: str | None = FramesOption,
     weights: Path | None = typer.Option(
-        None, "--weights", help="LocNet weights (default: the shipped data/locnet_weights.pt)."
+        None, "--weights", help="LocNet weights (default: the weights shipped with locnet)."
     ),
     config_path: Path | None = ConfigOption,
     sets: list[str] | None = SetOption,

@@ -19,7 +19,7 @@ Examples:
 
   locnet-slam train --data train/p11-s0 --out weights.pt --epochs 20 --resume   # continue to 20 epochs
 
-  tools/train_weights.sh    # reproduces the shipped data/locnet_weights.pt
+  tools/train_weights.sh    # reproduces the shipped locnet/weights/locnet_weights.pt
 """
 
 
