@@ -5,6 +5,8 @@ from __future__ import annotations
 import typer
 
 from slam import __version__
+from slam.commands import bench, demo, dump_config, evaluate, fingerprint, info, relocalize, simulate, train, view
+from slam.commands import map as map_command
 
 EPILOG = """
 Examples:
@@ -46,31 +48,21 @@ def main(
     """LiDAR SLAM and global localization with LocNet fingerprints."""
 
 
-def _register() -> None:
-    import importlib
+COMMANDS = {
+    "info": info,
+    "dump-config": dump_config,
+    "simulate": simulate,
+    "map": map_command,
+    "relocalize": relocalize,
+    "train": train,
+    "fingerprint": fingerprint,
+    "evaluate": evaluate,
+    "view": view,
+    "demo": demo,
+    "bench": bench,
+}
+for _name, _module in COMMANDS.items():
+    app.command(_name, epilog=_module.EPILOG)(_module.command)
 
-    for name in (
-        "info",
-        "dump_config",
-        "simulate",
-        "map",
-        "relocalize",
-        "train",
-        "fingerprint",
-        "evaluate",
-        "view",
-        "demo",
-        "bench",
-    ):
-        try:
-            module = importlib.import_module(f"slam.commands.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"slam.commands.{name}":
-                raise
-            continue  # not built yet
-        app.command(name.replace("_", "-"), epilog=getattr(module, "EPILOG", None))(module.command)
-
-
-_register()
 if __name__ == "__main__":
     app()

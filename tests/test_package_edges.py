@@ -33,3 +33,12 @@ def test_shipped_weights_are_declared_package_data():
     assert all((package / name).is_file() for name in declared), declared
     assert Path(str(DEFAULT_WEIGHTS)) == package / "weights" / "locnet_weights.pt"
     assert "weights/locnet_weights.pt" in declared
+
+
+def test_cli_registers_every_command_module():
+    import slam.commands
+    from slam.cli import COMMANDS, app
+
+    modules = {m.name for m in pkgutil.iter_modules(slam.commands.__path__)} - {"common"}
+    assert {module.__name__.rsplit(".", 1)[1] for module in COMMANDS.values()} == modules
+    assert [command.name for command in app.registered_commands] == list(COMMANDS)
