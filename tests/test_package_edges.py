@@ -42,3 +42,19 @@ def test_cli_registers_every_command_module():
     modules = {m.name for m in pkgutil.iter_modules(slam.commands.__path__)} - {"common"}
     assert {module.__name__.rsplit(".", 1)[1] for module in COMMANDS.values()} == modules
     assert [command.name for command in app.registered_commands] == list(COMMANDS)
+
+
+def test_loaders_do_not_import_the_registry():
+    import ast
+
+    import slam.datasets
+    from slam.datasets.registry import LOADERS
+
+    folder = Path(slam.datasets.__file__).parent
+    for spec in LOADERS.values():
+        module = sys.modules[spec.open.__module__]
+        tree = ast.parse(Path(module.__file__).read_text())
+        imported = {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
+        imported |= {alias.name for node in ast.walk(tree) if isinstance(node, ast.Import) for alias in node.names}
+        assert "slam.datasets.registry" not in imported, module.__name__
+        assert Path(module.__file__).parent == folder

@@ -1,7 +1,8 @@
-"""The drive-log protocol every loader implements."""
+"""The drive-log protocol every loader implements, and the description a loader registers itself with."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol, runtime_checkable
@@ -25,6 +26,16 @@ class DriveLog(Protocol):
     def __len__(self) -> int: ...
 
     def __getitem__(self, index: int) -> Frame: ...
+
+
+@dataclass(frozen=True)
+class LoaderSpec:
+    """One drive-log format: ``detect(path)`` says whether it reads ``path``; ``slam.datasets.registry`` lists them."""
+
+    name: str
+    description: str
+    detect: Callable[[Path], bool]
+    open: Callable[..., DriveLog]  # open(path, config: DataConfig, sequence: str | None) -> DriveLog
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ import numpy as np
 import open3d as o3d
 
 from slam.config import DataConfig
-from slam.datasets.registry import LoaderSpec
+from slam.datasets.base import LoaderSpec
 from slam.datasets.scans import TIME_FIELDS, make_frame, read_bin, read_stamps, relative_times
 from slam.trajectory_io import read_trajectory
 from slam.types import DataError, Frame

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from slam.config import DataConfig
-from slam.datasets.registry import LoaderSpec
+from slam.datasets.base import LoaderSpec
 from slam.datasets.scans import make_frame, read_bin, read_stamps
 from slam.trajectory_io import read_kitti_poses
 from slam.types import DataError, Frame, inv

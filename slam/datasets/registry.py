@@ -1,64 +1,16 @@
-"""Explicit loader registry and auto-detection by path."""
+"""The loaders, in detection order, and auto-detection by path."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 from slam.config import DataConfig
-from slam.datasets.base import DriveLog
+from slam.datasets import folder, kitti, rosbag
+from slam.datasets.base import DriveLog, LoaderSpec
 from slam.types import DataError
 
-
-@dataclass(frozen=True)
-class LoaderSpec:
-    name: str
-    description: str
-    detect: Callable[[Path], bool]
-    open: Callable[..., DriveLog]  # open(path, config: DataConfig, sequence: str | None) -> DriveLog
-
-
-def _specs() -> dict[str, LoaderSpec]:
-    # Imported here so that `slam.datasets` stays cheap to import and loaders may import the registry's types.
-    from slam.datasets import folder, kitti, rosbag
-
-    return {spec.name: spec for spec in (kitti.SPEC, rosbag.SPEC, folder.SPEC)}
-
-
-class _Loaders(dict):
-    """Lazily filled, ordered by detection priority (most specific first)."""
-
-    def _fill(self):
-        if not super().__len__():
-            self.update(_specs())
-
-    def __getitem__(self, key):
-        self._fill()
-        return super().__getitem__(key)
-
-    def __iter__(self):
-        self._fill()
-        return super().__iter__()
-
-    def items(self):
-        self._fill()
-        return super().items()
-
-    def keys(self):
-        self._fill()
-        return super().keys()
-
-    def __len__(self):
-        self._fill()
-        return super().__len__()
-
-    def __contains__(self, key):
-        self._fill()
-        return super().__contains__(key)
-
-
-LOADERS: dict[str, LoaderSpec] = _Loaders()
+# Most specific first: a KITTI sequence is also a folder of .bin scans.
+LOADERS: dict[str, LoaderSpec] = {spec.name: spec for spec in (kitti.SPEC, rosbag.SPEC, folder.SPEC)}
 
 
 def detect_format(path: Path) -> str:

@@ -13,7 +13,7 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.typesys import Stores, get_typestore
 
 from slam.config import DataConfig
-from slam.datasets.registry import LoaderSpec
+from slam.datasets.base import LoaderSpec
 from slam.datasets.scans import TIME_FIELDS, make_frame, relative_times
 from slam.types import DataError, Frame
 
