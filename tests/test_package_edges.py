@@ -58,3 +58,33 @@ def test_loaders_do_not_import_the_registry():
         imported |= {alias.name for node in ast.walk(tree) if isinstance(node, ast.Import) for alias in node.names}
         assert "slam.datasets.registry" not in imported, module.__name__
         assert Path(module.__file__).parent == folder
+
+
+def _box_or_ascii(text: str) -> bool:
+    return all(ord(c) < 128 or 0x2500 <= ord(c) <= 0x257F for c in text)  # rich draws its panels with box characters
+
+
+def test_every_help_renders_plain_text():
+    """rich reads ``:name:`` as an emoji code (``A:B:STEP`` showed ``A🅱STEP``) and ``[...]`` as markup."""
+    from typer.testing import CliRunner
+
+    from slam.cli import COMMANDS, app
+
+    runner = CliRunner()
+    for args in (["--help"], *([name, "--help"] for name in COMMANDS)):
+        done = runner.invoke(app, args, env={"COLUMNS": "120"})
+        assert done.exit_code == 0, (args, done.output)
+        assert "Usage:" in done.output and "--help" in done.output, args
+        assert _box_or_ascii(done.output), (args, sorted({c for c in done.output if not _box_or_ascii(c)}))
+    frames = runner.invoke(app, ["map", "--help"], env={"COLUMNS": "200"}).output
+    assert "START:STOP:STEP" in frames
+
+
+def test_errors_print_their_message_verbatim(tmp_path):
+    from typer.testing import CliRunner
+
+    from slam.cli import app
+
+    done = CliRunner().invoke(app, ["simulate", "--out", str(tmp_path / "log"), "--frames", "[b]:2:3:4"])
+    assert done.exit_code == 2
+    assert "--frames must look like START:STOP:STEP, got '[b]:2:3:4'" in " ".join(done.output.split())

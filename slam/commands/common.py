@@ -8,6 +8,7 @@ import typer
 import yaml
 from pydantic import ValidationError
 from rich.console import Console
+from rich.markup import escape
 
 from locnet.errors import InputError
 from slam.config import PipelineConfig, load_config
@@ -15,7 +16,9 @@ from slam.config import PipelineConfig, load_config
 console = Console(stderr=True)
 
 ConfigOption = typer.Option(None, "--config", "-c", help="YAML config (see `locnet-slam dump-config`).")
-FramesOption = typer.Option(None, "--frames", help="Frame selection A:B:STEP (Python slice, B exclusive).")
+FramesOption = typer.Option(
+    None, "--frames", help="Frame selection START:STOP:STEP (a Python slice: STOP exclusive, any part optional)."
+)
 RerunOption = typer.Option("off", "--rerun", help="off | spawn | save:PATH.rrd | connect:ADDR")
 SetOption = typer.Option(None, "--set", help="Override a config value, e.g. --set reloc.particles=500 (repeatable).")
 
@@ -43,7 +46,8 @@ def make_config(path: Path | None, sets: list[str] | None = None) -> PipelineCon
 
 
 def fail(message: str, code: int = 2):
-    console.print(f"[bold red]error:[/] {message}")
+    # The message is text, not markup: rich would drop "[...]" and turn ":B:" into an emoji.
+    console.print(f"[bold red]error:[/] {escape(message)}", emoji=False)
     raise typer.Exit(code)
 
 

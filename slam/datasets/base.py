@@ -40,7 +40,7 @@ class LoaderSpec:
 
 @dataclass(frozen=True)
 class FrameRange:
-    """``A:B:STEP`` frame selection (Python slice semantics, B exclusive, any part optional)."""
+    """``START:STOP:STEP`` frame selection (Python slice semantics, STOP exclusive, any part optional)."""
 
     start: int | None = None
     stop: int | None = None
@@ -52,12 +52,12 @@ class FrameRange:
             return cls()
         parts = text.split(":")
         if len(parts) > 3:
-            raise ValueError(f"--frames must look like A:B:STEP, got {text!r}")
+            raise ValueError(f"--frames must look like START:STOP:STEP, got {text!r}")
         try:
             values = [int(p) if p.strip() else None for p in parts] + [None] * (3 - len(parts))
         except ValueError:
             raise ValueError(f"--frames must hold integers like 0:500:2, got {text!r}") from None
-        if len(parts) == 1:  # a single number means 'the first A frames'
+        if len(parts) == 1:  # a single number means 'the first STOP frames'
             values = [None, values[0], None]
         if values[2] is not None and values[2] <= 0:
             raise ValueError(f"--frames step must be positive, got {values[2]}")
