@@ -13,10 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from slam.commands.common import SetOption, console, fail, make_config, run_guarded
+from slam.commands.common import ProgressBar, SetOption, console, fail, make_config, run_guarded
 from slam.datasets.base import FrameRange
 from slam.sim.routes import load_route
 
@@ -31,10 +30,6 @@ Examples:
 """
 
 
-def _progress(label: str) -> Progress:
-    return Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=console)
-
-
 def _simulate(session: int, sensor: str, frames: FrameRange, seed: int, out: Path) -> Path:
     """Simulate part of one town session; reuse an existing log made with the same settings."""
     from slam.sim.simulate import simulate_drive
@@ -44,8 +39,10 @@ def _simulate(session: int, sensor: str, frames: FrameRange, seed: int, out: Pat
     if marker.is_file() and json.loads(marker.read_text()) == stamp:
         console.print(f"reusing simulated log {out}")
         return out
-    with _progress(f"simulating town session {session} ({frames})") as bar:
-        task = bar.add_task("scans", total=len(frames.indices(len(load_route("town")))))
+    with ProgressBar() as bar:
+        task = bar.add_task(
+            f"simulating town session {session} ({frames})", total=len(frames.indices(len(load_route("town"))))
+        )
         simulate_drive(
             "town", sensor, session, out, frames=frames, seed=seed, progress=False,
             overwrite=True, on_scan=lambda i, frame, pose: bar.advance(task),
@@ -103,8 +100,8 @@ def command(
     t0 = time.perf_counter()
     log0 = run_guarded(open_drive_log, map_log, cfg.data)
     visualizer = make_visualizer(viz_spec("map.rrd"), app_id="locnet-slam demo map", config=cfg.viz)
-    with _progress("mapping session 0") as bar:
-        task = bar.add_task("frames", total=len(log0))
+    with ProgressBar() as bar:
+        task = bar.add_task("mapping session 0", total=len(log0))
         mapping = MappingPipeline(
             log0, cfg, fingerprinter, visualizer, out=out / "map", overwrite=True,
             creation={"command": "locnet-slam demo"}, on_frame=lambda index: bar.advance(task),
@@ -119,8 +116,8 @@ def command(
     visualizer = make_visualizer(viz_spec("relocalize.rrd"), app_id="locnet-slam demo relocalize", config=cfg.viz)
     for segment, log_path in zip(segments, reloc_logs):
         log1 = run_guarded(open_drive_log, log_path, cfg.data)
-        with _progress(f"relocalizing session 1 from route pose {segment.start}") as bar:
-            task = bar.add_task("frames", total=len(log1))
+        with ProgressBar() as bar:
+            task = bar.add_task(f"relocalizing session 1 from route pose {segment.start}", total=len(log1))
             pipeline = run_guarded(
                 RelocalizationPipeline, log1, prior_map, cfg, fingerprinter, visualizer,
                 out / "relocalize" / f"from_{segment.start:04d}", lambda done, total: bar.update(task, completed=done),

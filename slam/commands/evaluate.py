@@ -6,10 +6,9 @@ import time
 from pathlib import Path
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from slam.commands.common import ConfigOption, SetOption, console, fail, make_config, run_guarded
+from slam.commands.common import ConfigOption, ProgressBar, SetOption, console, fail, make_config, run_guarded
 from slam.config import save_config
 
 EPILOG = """
@@ -46,8 +45,7 @@ def command(
     except ValueError as exc:
         fail(str(exc))
     started = time.perf_counter()
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  TimeRemainingColumn(), console=console) as bar:  # fmt: skip
+    with ProgressBar() as bar:
 
         def on_stage(name: str):
             task = bar.add_task(name, total=None)

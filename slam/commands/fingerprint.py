@@ -7,10 +7,18 @@ from pathlib import Path
 
 import numpy as np
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
-from slam.commands.common import ConfigOption, FramesOption, SetOption, console, fail, make_config, run_guarded
+from slam.commands.common import (
+    ConfigOption,
+    FramesOption,
+    ProgressBar,
+    SetOption,
+    console,
+    fail,
+    make_config,
+    run_guarded,
+)
 from slam.config import save_config
 
 EPILOG = """
@@ -47,9 +55,8 @@ def command(
         fail(str(exc))
     rows = np.empty((len(indices), fingerprinter.dim), dtype=np.float32)
     started = time.perf_counter()
-    with Progress(TextColumn(f"fingerprints ({method})"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                  console=console) as bar:  # fmt: skip
-        task = bar.add_task("scans", total=len(indices))
+    with ProgressBar() as bar:
+        task = bar.add_task(f"fingerprints ({method})", total=len(indices))
         for row, index in enumerate(indices):
             rows[row] = run_guarded(lambda: fingerprinter(log[int(index)]))
             bar.advance(task)

@@ -5,12 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 from slam.commands.common import (
     ConfigOption,
     FramesOption,
+    ProgressBar,
     RerunOption,
     SetOption,
     console,
@@ -95,10 +95,8 @@ def command(
         except ValueError as exc:
             fail(str(exc))
     visualizer = make_visualizer(rerun if rerun != "off" else cfg.viz.rerun, app_id="locnet-slam map", config=cfg.viz)
-    with Progress(
-        TextColumn("mapping"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=console
-    ) as bar:
-        task = bar.add_task("frames", total=len(log))
+    with ProgressBar() as bar:
+        task = bar.add_task("mapping", total=len(log))
         pipeline = MappingPipeline(
             log, cfg, fingerprinter, visualizer, out=out, overwrite=overwrite,
             creation={"frame_range": str(selection), "command": "locnet-slam map"},

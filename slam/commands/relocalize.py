@@ -6,12 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 from slam.commands.common import (
     ConfigOption,
     FramesOption,
+    ProgressBar,
     RerunOption,
     SetOption,
     console,
@@ -100,10 +100,8 @@ def command(
         except ValueError as exc:
             fail(str(exc))
     visualizer = make_visualizer(rerun if rerun != "off" else cfg.viz.rerun)
-    with Progress(
-        TextColumn("relocalizing"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=console
-    ) as progress:
-        task = progress.add_task("frames", total=len(log))
+    with ProgressBar() as progress:
+        task = progress.add_task("relocalizing", total=len(log))
         pipeline = run_guarded(
             RelocalizationPipeline, log, prior_map, cfg, fingerprinter, visualizer, out,
             lambda done, total: progress.update(task, completed=done),

@@ -7,12 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 from slam.commands.common import (
     ConfigOption,
     FramesOption,
+    ProgressBar,
     RerunOption,
     SetOption,
     console,
@@ -75,10 +75,8 @@ def command(
     counts: list[int] = []
     trajectory: list[np.ndarray] = []
 
-    with Progress(
-        TextColumn("simulating"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=console
-    ) as bar:
-        task = bar.add_task("scans", total=total)
+    with ProgressBar() as bar:
+        task = bar.add_task("simulating", total=total)
 
         def on_scan(index: int, frame, world_T_lidar: np.ndarray) -> None:
             counts.append(len(frame))

@@ -6,10 +6,18 @@ import time
 from pathlib import Path
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from slam.commands.common import ConfigOption, FramesOption, SetOption, console, fail, make_config, run_guarded
+from slam.commands.common import (
+    ConfigOption,
+    FramesOption,
+    ProgressBar,
+    SetOption,
+    console,
+    fail,
+    make_config,
+    run_guarded,
+)
 from slam.config import dump_config
 
 EPILOG = """
@@ -21,11 +29,6 @@ Examples:
 
   tools/train_weights.sh    # reproduces the shipped locnet/weights/locnet_weights.pt
 """
-
-
-def _bar() -> Progress:
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    TimeRemainingColumn(), console=console)  # fmt: skip
 
 
 def command(
@@ -61,7 +64,7 @@ def command(
     logs = [run_guarded(open_drive_log, path, config.data) for path in data]
     caches = []
     skipped: list[str] = []  # with data.on_bad_frame=skip: reported once training is done
-    with _bar() as bar:
+    with ProgressBar() as bar:
         for path, log in zip(data, logs):
             indices = selection.indices(len(log))
             task = bar.add_task(f"representations {path.name}", total=len(indices))
@@ -81,7 +84,7 @@ def command(
     console.print(f"{len(trainer.data)} scans, {len(trainer.train_pairs)} training pairs ({positives} positive), "
                   f"{len(trainer.val_pairs)} validation pairs")  # fmt: skip
     table = Table("epoch", "train loss", "val loss", "val F1max", "threshold", title=f"LocNet training -> {out}")
-    with _bar() as bar:
+    with ProgressBar() as bar:
         task = bar.add_task("training", total=trainer.batches_per_epoch * max(total_epochs - trainer.epoch, 0))
 
         def on_epoch(result) -> None:

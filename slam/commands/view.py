@@ -10,7 +10,7 @@ import typer
 from rich.progress import Progress
 from rich.table import Table
 
-from slam.commands.common import ConfigOption, SetOption, console, fail, make_config, run_guarded
+from slam.commands.common import ConfigOption, ProgressBar, SetOption, console, fail, make_config, run_guarded
 from slam.map_io import MapError, PriorMap, _read_loops, load_prior_map
 from slam.types import transform_points
 from slam.viz import Visualizer, make_visualizer, parse_spec
@@ -73,7 +73,7 @@ def view_map(map_path: Path, spec: str, config) -> dict:
     prior = load_prior_map(map_path)
     with (
         make_visualizer(spec, app_id="locnet-slam-view", config=config.viz) as viz,
-        Progress(console=console) as progress,
+        ProgressBar() as progress,
     ):
         return log_prior_map(viz, prior, rejected_loops(prior), progress)
 
