@@ -15,38 +15,35 @@ class RepresentationConfig(Section):
     """Ring histograms as in the paper (Sec. III-A) with the authors' front-end defaults."""
 
     buckets: int = Field(80, description="b: histogram buckets per ring")
-    d_min: float = Field(0.01, description="lower edge of the consecutive-point 2D distance range, metres")
-    d_max: float = Field(0.41, description="upper edge (exclusive), metres; [1, 41) cm in 0.5 cm buckets")
-    z_min: float = Field(-3.0, description="points below this height (sensor frame, metres) are dropped")
-    rings: int = Field(64, description="N: rows of the image; scans with fewer rings are zero-padded")
+    d_min: float = Field(0.01, description="lower edge of the range of 2D distances between consecutive points (m)")
+    d_max: float = Field(0.41, description="upper edge of that range, exclusive (m)")
+    z_min: float = Field(-3.0, description="points below this height in the sensor frame are dropped (m)")
+    rings: int = Field(64, description="N: rows of the image; the rows of rings a scan lacks stay zero")
 
 
 class ModelConfig(Section):
     """Siamese branch: conv 5x5 -> pool 2 -> conv 5x5 -> pool 2 -> FC -> fingerprint.
 
-    The authors used 50 and 100 channels; the defaults are 16 and 32 so that training fits a 2-core CPU budget
-    (~6x fewer multiply-adds, measured: 8.1 s vs 46 s per 512-image training step). Set 50/100 for the paper's.
+    The paper uses 50 and 100 channels; the defaults are 16 and 32, small enough to train on a few CPU cores.
     """
 
     fingerprint_dim: int = Field(20, description="d: fingerprint dimension")
-    conv1_channels: int = Field(16, description="the paper: 50")
-    conv2_channels: int = Field(32, description="the paper: 100")
-    hidden: int = Field(0, description="optional hidden FC width before the fingerprint (0: none)")
-    input_scale: float = Field(
-        100.0, description="images are multiplied by this first: bucket shares are ~0.01, O(1) inputs learn faster"
-    )
+    conv1_channels: int = Field(16, description="channels of the first convolution (the paper: 50)")
+    conv2_channels: int = Field(32, description="channels of the second convolution (the paper: 100)")
+    hidden: int = Field(0, description="width of a hidden FC layer before the fingerprint (0: none)")
+    input_scale: float = Field(100.0, description="the images are multiplied by this first, to O(1) bucket shares")
 
 
 class TrainConfig(Section):
-    margin: float = Field(12.0, description="contrastive-loss margin m (12 for KITTI in the paper)")
-    positive_radius: float = Field(3.0, description="pairs closer than this (metres) are positives")
-    negative_radius: float = Field(20.0, description="pairs farther than this (metres) are negatives")
-    negatives_per_positive: float = Field(2.5, description="the paper's ~1:2.5 positive:negative ratio")
+    margin: float = Field(12.0, description="contrastive-loss margin m on the fingerprint distance (the paper: 12)")
+    positive_radius: float = Field(3.0, description="scans closer than this are positive pairs (m)")
+    negative_radius: float = Field(20.0, description="scans farther apart than this are negative pairs (m)")
+    negatives_per_positive: float = Field(2.5, description="negative pairs per positive pair (the paper: ~2.5)")
     max_positives: int = Field(11000, description="positive pairs kept at most (the paper: 11000)")
     epochs: int = Field(8, description="passes over the mined positive pairs")
-    batch_size: int = 256
-    learning_rate: float = 1e-3
-    weight_decay: float = 1e-5
-    validation_fraction: float = 0.1
-    seed: int = 0
+    batch_size: int = Field(256, description="pairs per training step, positive and negative")
+    learning_rate: float = Field(1e-3, description="Adam learning rate")
+    weight_decay: float = Field(1e-5, description="Adam weight decay")
+    validation_fraction: float = Field(0.1, description="share of each drive held out for validation (its end)")
+    seed: int = Field(0, description="seed of pair mining, weight initialization and batch order")
     threads: int = Field(2, description="torch CPU threads")

@@ -16,100 +16,96 @@ from locnet.config import ModelConfig, RepresentationConfig, Section, TrainConfi
 
 
 class DataConfig(Section):
-    min_points: int = Field(100, description="scans with fewer valid points are bad input")
+    min_points: int = Field(100, description="a scan with fewer valid points than this is a bad frame")
     on_bad_frame: Literal["error", "skip"] = Field(
-        "error", description="error: stop naming the frame; skip: log and go on"
+        "error", description="on a bad frame: error stops the run naming it; skip logs it and goes on"
     )
-    min_range: float = Field(0.5, description="points closer than this to the sensor are dropped (metres)")
-    max_range: float = Field(100.0, description="points farther than this are dropped (metres)")
-    topic: str | None = Field(None, description="ROS bags: the PointCloud2 topic (None: the only one in the bag)")
-    frame_period: float = Field(0.1, description="seconds between frames when the log has no timestamps")
+    min_range: float = Field(0.5, description="points closer than this to the sensor are dropped (m)")
+    max_range: float = Field(100.0, description="points farther than this from the sensor are dropped (m)")
+    topic: str | None = Field(None, description="ROS bags: the PointCloud2 topic to read (None: the bag's only one)")
+    frame_period: float = Field(0.1, description="time between frames where the log has no timestamps (s)")
 
 
 class SimConfig(Section):
-    route: str = Field("town", description="built-in route name, kittiXX, or a KITTI/TUM trajectory file")
-    sensor: Literal["hdl64", "vlp16", "os1-128"] = "hdl64"
-    session: int = Field(0, description="0: mapping drive; k > 0: a later drive with documented changes")
-    seed: int = 0
+    route: str = Field("town", description="town, procedural:SEED, kittiXX, or a KITTI/TUM trajectory file")
+    sensor: Literal["hdl64", "vlp16", "os1-128"] = Field("hdl64", description="simulated LiDAR")
+    session: int = Field(0, description="0: the mapping drive; k > 0: a later drive of the same world, with changes")
+    seed: int = Field(0, description="world seed: the same seed builds the same world")
     frame_spacing: float = Field(0.0, description="resample the route every this many metres (0: keep its poses)")
-    lateral_offset: float = Field(0.3, description="max lateral offset of the driving line in sessions k > 0 (m)")
+    lateral_offset: float = Field(0.3, description="sessions k > 0 drive at most this far beside the route (m)")
 
 
 class OdometryConfig(Section):
-    """KISS-ICP settings (their names); ``max_range``/``min_range`` come from ``data`` when unset."""
+    """KISS-ICP settings (their names); ``max_range``/``min_range`` come from ``data``."""
 
-    voxel_size: float | None = Field(None, description="KISS-ICP voxel size; None: max_range / 100")
-    max_points_per_voxel: int = 20
-    initial_threshold: float = 2.0
-    min_motion_th: float = 0.1
-    deskew: bool = Field(True, description="deskew when the log has per-point time")
+    voxel_size: float | None = Field(None, description="KISS-ICP local-map voxel size (m); None: data.max_range / 100")
+    max_points_per_voxel: int = Field(20, description="KISS-ICP: points kept per local-map voxel")
+    initial_threshold: float = Field(2.0, description="KISS-ICP: first correspondence threshold (m)")
+    min_motion_th: float = Field(0.1, description="KISS-ICP: motion that updates the adaptive threshold, at least (m)")
+    deskew: bool = Field(True, description="undo the motion within each sweep where the log has per-point times")
     stamp_gap_factor: float = Field(
         1.5, gt=1.0, description="a frame this many median frame periods after the previous one: dropped frames"
     )
     min_horizontal_constraint: float = Field(
         0.02,
         ge=0.0,
-        description="scans whose surface normals pin some horizontal direction less than this are featureless",
+        description="featureless scan below this: the smaller eigenvalue of its normals' horizontal scatter (0 to 0.5)",
     )
     # Odometry jumps: frame-to-frame motion beyond any vehicle's (KISS-ICP lost track), reported as warnings.
     max_speed: float = Field(50.0, gt=0.0, description="odometry faster than this between two frames is a jump (m/s)")
     max_acceleration: float = Field(
-        50.0, gt=0.0, description="... or a velocity change between consecutive frames faster than this (m/s^2; 5 g)"
+        50.0, gt=0.0, description="... or a velocity change between consecutive frames faster than this (m/s^2)"
     )
     max_rotation_rate_deg: float = Field(180.0, gt=0.0, description="... or a rotation faster than this (deg/s)")
     match_distance: float = Field(
-        1.0, gt=0.0, description="a scan point this far from the previous scan is unmatched (m)"
+        1.0, gt=0.0, description="a scan point farther than this from the previous scan is unmatched (m)"
     )
     max_unmatched_fraction: float = Field(
-        0.5,
-        gt=0.0,
-        le=1.0,
-        description="more unmatched points than this (voxelized; ~0.15 normally): registration failed",
+        0.5, gt=0.0, le=1.0, description="a larger share of unmatched points (voxelized scan): registration failed"
     )
 
 
 class KeyframeConfig(Section):
-    distance: float = Field(3.0, description="new keyframe after this much travel (metres)")
-    rotation_deg: float = Field(15.0, description="... or this much rotation (degrees)")
+    distance: float = Field(3.0, description="a new keyframe after this much travel (m)")
+    rotation_deg: float = Field(15.0, description="... or this much rotation (deg)")
     submap_frames: int = Field(5, description="scans accumulated into each keyframe's local submap")
-    submap_voxel: float = Field(0.5, description="submap voxel size (metres)")
-    submap_max_range: float = Field(50.0, description="scan points farther than this stay out of submaps (metres)")
+    submap_voxel: float = Field(0.5, description="voxel size of the submaps (m)")
+    submap_max_range: float = Field(50.0, description="scan points farther than this stay out of submaps (m)")
 
 
 class LoopConfig(Section):
     exclude_recent_distance: float = Field(
-        30.0, description="keyframes within this much travelled distance of the query are not candidates (m)"
+        30.0, description="keyframes within this travelled distance of the query are not candidates (m)"
     )
-    top_k: int = 5
-    max_fingerprint_distance: float | None = Field(None, description="None: taken from the weights' calibration")
+    top_k: int = Field(5, description="nearest fingerprints looked up per keyframe")
+    max_fingerprint_distance: float | None = Field(
+        None, description="farther fingerprints are no candidates; None: the weights' calibrated threshold"
+    )
     max_verifications: int = Field(3, description="candidates ICP-verified per keyframe, nearest fingerprints first")
-    min_loop_interval: int = Field(
-        3, description="after an accepted loop, this many keyframes pass before the next search"
-    )
+    min_loop_interval: int = Field(3, description="keyframes that pass after an accepted loop before the next search")
 
 
 class VerificationConfig(Section):
-    yaw_steps: int = Field(36, description="coarse yaw search steps before ICP (LocNet is rotation invariant)")
+    yaw_steps: int = Field(
+        36, description="yaws scored by the coarse search before ICP (fingerprints carry no heading)"
+    )
     yaw_hypotheses: int = Field(2, description="best coarse yaws refined by ICP")
     coarse_samples: int = Field(2000, description="query points scored per coarse yaw")
     coarse_radius: float = Field(2.0, description="neighbour radius of the coarse yaw score and the first ICP pass (m)")
-    icp_method: Literal["point_to_plane", "gicp"] = "point_to_plane"
-    icp_iterations: int = 20
+    icp_method: Literal["point_to_plane", "gicp"] = Field("point_to_plane", description="ICP variant")
+    icp_iterations: int = Field(20, description="ICP iterations per pass, at most")
     max_correspondence: float = Field(0.5, description="correspondence radius of the final ICP pass and of fitness (m)")
     normal_radius: float = Field(1.5, description="neighbourhood radius of the submap normals (m)")
     ground_threshold: float = Field(
-        0.2, description="points this close to the dominant horizontal plane are ground (m)"
+        0.2, description="points this close to the dominant horizontal plane are ground, left out of scoring (m)"
     )
-    min_fitness: float = Field(0.5, description="share of query points with a correspondence after ICP")
-    max_rmse: float = Field(0.3, description="inlier RMSE gate (metres)")
+    min_fitness: float = Field(0.5, description="share of query points with a correspondence after ICP, at least")
+    max_rmse: float = Field(0.3, description="inlier RMSE after ICP, at most (m)")
     max_odometry_disagreement: float = Field(
-        0.05,
-        description="loop translation may not disagree with drift-bounded odometry by more than this share of travel",
+        0.05, description="a loop may disagree with odometry by at most this share of the travel between its keyframes"
     )
-    odometry_slack: float = Field(2.0, description="... plus this much (metres)")
-    max_loop_offset: float = Field(
-        10.0, description="a loop's registered offset between the two keyframes may not exceed this (m)"
-    )
+    odometry_slack: float = Field(2.0, description="... plus this much (m)")
+    max_loop_offset: float = Field(10.0, description="registered offset between the two keyframes, at most (m)")
     stability_shift: float = Field(
         1.5, description="ICP is restarted from the result shifted this far in 4 directions (m)"
     )
@@ -119,38 +115,37 @@ class VerificationConfig(Section):
 
 
 class GraphConfig(Section):
-    odometry_sigma_t: float = 0.05
-    odometry_sigma_r_deg: float = 0.5
-    loop_sigma_t: float = 0.2
-    loop_sigma_r_deg: float = 1.0
-    robust_kernel: Literal["cauchy", "huber", "none"] = "cauchy"
+    odometry_sigma_t: float = Field(0.05, description="odometry edge noise, translation (m)")
+    odometry_sigma_r_deg: float = Field(0.5, description="odometry edge noise, rotation (deg)")
+    loop_sigma_t: float = Field(0.2, description="loop edge noise, translation (m)")
+    loop_sigma_r_deg: float = Field(1.0, description="loop edge noise, rotation (deg)")
+    robust_kernel: Literal["cauchy", "huber", "none"] = Field("cauchy", description="robust kernel on loop edges")
     robust_k: float = Field(
         15.0, description="loop residual (in loop sigmas) where the robust kernel / GNC stops trusting a loop"
     )
-    batch_optimizer: Literal["lm", "gnc"] = Field("lm", description="final batch optimizer: lm (robust kernel) or gnc")
+    batch_optimizer: Literal["lm", "gnc"] = Field(
+        "lm",
+        description="final batch optimizer: lm (Levenberg-Marquardt, robust kernel) or gnc (graduated non-convexity)",
+    )
 
 
 class MapConfig(Section):
-    map_voxel: float = Field(0.5, description="voxel size of the global map cloud (metres)")
+    map_voxel: float = Field(0.5, description="voxel size of the global map cloud (m)")
     fingerprint_method: str = Field("locnet", description="locnet | fast-histogram | scan-context | spin-image | esf")
     weights: Path | None = Field(None, description="LocNet weights file; None: the weights shipped with locnet")
 
 
 class RelocConfig(Section):
-    particles: int = 2000
-    top_k: int = Field(
-        1,
-        description="fingerprint matches used as a mixture observation (1: the paper's single match; 3 converged "
-        "later in tools/bench_reloc.py)",
+    particles: int = Field(2000, description="particles of the Monte Carlo localization")
+    top_k: int = Field(1, description="nearest map fingerprints that form one mixture observation (1: the paper's)")
+    observation_sigma: float = Field(3.0, description="observation noise: particle distance to a matched keyframe (m)")
+    motion_sigma_t: float = Field(
+        0.1, description="odometry translation noise per frame: this share of the step, plus 0.05 m"
     )
-    observation_sigma: float = Field(3.0, description="Gaussian of particle distance to the matched keyframe (m)")
-    motion_sigma_t: float = Field(0.1, description="odometry translation noise per frame (share of the step + 0.05 m)")
-    motion_sigma_yaw_deg: float = 1.0
-    initial_sigma: float = Field(3.0, description="global spread: position noise around the keyframes (m)")
+    motion_sigma_yaw_deg: float = Field(1.0, description="odometry yaw noise per frame (deg)")
+    initial_sigma: float = Field(3.0, description="global start: particle position spread around the keyframes (m)")
     outlier_likelihood: float = Field(
-        0.01,
-        description="likelihood floor, so one wrong match cannot wipe out the truth (0.05 needed ~4 matches in a row "
-        "to converge; ICP and the heading search guard against a wrong place)",
+        0.01, description="likelihood floor of a particle, so that one wrong match cannot wipe out the truth"
     )
     resample_ess: float = Field(0.5, description="resample when the effective sample size drops below this share")
     injection_share: float = Field(
@@ -160,15 +155,13 @@ class RelocConfig(Section):
         0.02, description="observations whose mean particle likelihood is below this are inconsistent (kidnapping)"
     )
     max_fingerprint_distance: float | None = Field(
-        None, description="matches farther than this are not observations; None: gate_factor x the map's own range"
+        None, description="farther matches are no observations; None: fingerprint_gate_factor x the map's own range"
     )
     fingerprint_gate_factor: float = Field(
         2.0, description="plausible match distance: this times the 95th percentile of the map's neighbour distances"
     )
     mode_radius: float = Field(
-        8.0,
-        description="the estimate is the dominant mode of the particles: those within this of the heaviest "
-        "cell of a grid of this size (m); a few per cent of the weight elsewhere no longer hide a converged mode",
+        8.0, description="the estimate: the particles within this of the heaviest cell of a grid of this size (m)"
     )
     converged_weight: float = Field(0.8, description="convergence needs the mode to hold this share of the weight")
     converged_spread: float = Field(
@@ -177,26 +170,18 @@ class RelocConfig(Section):
     converged_yaw_spread_deg: float = Field(10.0, description="... and the circular yaw spread below this (deg)")
     min_frames: int = Field(5, description="frames before convergence may be declared")
     heading_search: bool = Field(
-        True,
-        description="once the position has converged (spread criterion on x, y alone), find the heading by a yaw "
-        "search of the scan against the map plus ICP instead of waiting for travel to reveal it",
+        True, description="once the position has converged, find the heading by a yaw search of the scan and ICP"
     )
     heading_spread: float = Field(
-        8.0,
-        description="the heading search starts once the weighted position spread is below this (m): ICP's wide "
-        "first pass reaches a few metres, and the observations (keyframes metres apart) keep the spread near sigma",
+        8.0, description="the heading search starts once the weighted position spread is below this (m)"
     )
-    heading_min_frames: int = Field(
-        1, description="... for this many consecutive frames (the heading search's own gates guard it)"
-    )
+    heading_min_frames: int = Field(1, description="... for this many consecutive frames")
     heading_steps: int = Field(36, description="coarse yaws scored by the heading search")
     heading_hypotheses: int = Field(3, description="best coarse yaws refined by ICP; passing ones must agree")
     heading_samples: int = Field(2000, description="scan structure points scored per coarse yaw")
     heading_radius: float = Field(2.0, description="a scored point counts when a map point is within this (m)")
     heading_min_fitness: float = Field(
-        0.45,
-        description="share of the scan's structure points (walls, poles) the heading search's answer must fit (0.3 "
-        "let 3 of 250 starts converge to a wrong place in tools/bench_reloc.py, 0.6 refused true headings in changed scenes)",
+        0.45, description="share of the scan's structure points (walls, poles) the heading found must fit, at least"
     )
     heading_margin: float = Field(
         1.5, description="... and it must fit this many times the structure share of any other answer it found"
@@ -204,14 +189,14 @@ class RelocConfig(Section):
     icp_voxel: float = Field(
         0.5, description="voxel size of the scan and of the local map target in ICP against the map (m)"
     )
-    icp_max_correspondence: float = 1.0
-    icp_max_rmse: float = Field(0.4, description="ICP inlier RMSE gate (m)")
+    icp_max_correspondence: float = Field(1.0, description="correspondence radius of ICP against the map (m)")
+    icp_max_rmse: float = Field(0.4, description="ICP inlier RMSE, at most (m)")
     local_map_radius: float = Field(60.0, description="without submaps: ICP uses the map cloud within this radius (m)")
     local_map_keyframes: int = Field(
         8, description="ICP target: the submaps of this many nearest keyframes (0: the voxelized global map cloud)"
     )
     track_voxel: float = Field(
-        1.0, description="tracking ICP takes the scan voxelized this coarse (m; the target stays at icp_voxel)"
+        1.0, description="voxel size of the scan in tracking ICP (m; the target stays at icp_voxel)"
     )
     icp_relative_change: float = Field(
         1e-4,
@@ -219,25 +204,21 @@ class RelocConfig(Section):
         description="an ICP pass against the map ends when fitness and RMSE change less than this (relative)",
     )
     track_min_fitness: float = Field(0.5, description="tracking ICP fitness below this counts as a failure")
-    track_max_jump: float = Field(1.0, description="ICP correction larger than this against odometry is a failure (m)")
+    track_max_jump: float = Field(1.0, description="an ICP correction of odometry larger than this is a failure (m)")
     track_fine_correspondence: float | None = Field(
-        0.3, description="a passing tracking ICP is refined once more with this correspondence distance (m; None: no)"
+        0.3, description="a passing tracking ICP is refined with this correspondence radius (m; None: not refined)"
     )
-    track_sharpen_iterations: int = Field(
-        5, ge=1, description="... for at most this many ICP iterations (it starts converged)"
-    )
-    failures_to_lost: int = Field(3, description="consecutive failures before falling back to global MCL")
+    track_sharpen_iterations: int = Field(5, ge=1, description="... for at most this many ICP iterations")
+    failures_to_lost: int = Field(3, description="consecutive tracking failures before falling back to global MCL")
     max_odometry_step: float = Field(
         5.0, description="an odometry step longer than this per frame is a jump in the log: odometry restarts (m)"
     )
-    seed: int = 0
+    seed: int = Field(0, description="random seed of the particle filter")
 
 
 class VizConfig(Section):
     rerun: str = Field("off", description="off | spawn | save:PATH.rrd | PATH.rrd | connect[:ADDR]")
-    scan_every: int = Field(
-        5, ge=1, description="at most one scan cloud per n frames (trajectories are logged every frame)"
-    )
+    scan_every: int = Field(5, ge=1, description="a scan cloud every n frames, at most (trajectories: every frame)")
     max_scan_points: int = Field(20000, ge=1, description="scans are strided down to at most this many points")
     map_voxel: float = Field(1.0, gt=0, description="map clouds are voxel-downsampled to this size before logging (m)")
     max_map_points: int = Field(300000, ge=1, description="... then strided down to at most this many points")
@@ -249,19 +230,21 @@ class VizConfig(Section):
 
 
 class EvalConfig(Section):
-    distances: list[float] = Field([2.0, 3.0, 5.0, 10.0], description="p: true match within p metres")
+    distances: list[float] = Field([2.0, 3.0, 5.0, 10.0], description="p: a pair is a true match within p (m)")
     exclude_window_s: float = Field(30.0, description="pairs closer in time than this are not matched (s)")
     seed: int = Field(0, description="world seed of the simulated evaluation drives (training uses other seeds)")
     sequences: list[str] = Field(
         ["00", "02", "05", "06", "08"], description="KITTI trajectories evaluated (Tables I, II)"
     )
-    frame_step: int = Field(5, description="evaluate every n-th scan of each trajectory (keeps the run feasible)")
-    methods: list[str] = Field(["locnet", "fast-histogram", "scan-context", "spin-image", "esf"])
+    frame_step: int = Field(5, description="evaluate every n-th scan of each trajectory")
+    methods: list[str] = Field(
+        ["locnet", "fast-histogram", "scan-context", "spin-image", "esf"], description="fingerprint methods compared"
+    )
     cross_session_sensor: str = Field(
-        "vlp16", description="sensor of the YQ21-like map (session 0) / query (session 1) setting"
+        "vlp16", description="sensor of the cross-session setting (map: session 0, queries: session 1)"
     )
     localization_p: float = Field(
-        3.0, description="a localization is successful when the nearest map scan is within this (m)"
+        3.0, description="a localization succeeds when the nearest map scan is within this (m)"
     )
 
 
