@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Reproduces locnet/weights/locnet_weights.pt (package data): simulate the training drives (procedural worlds, never the evaluation
-# routes), then train LocNet on them. HDL-64 and VLP-16 drives train one set of weights: VLP-16 scans fill
-# rings 0-15 of the 64-row image (the rest stay zero), so the same network serves both sensors.
+# Reproduces locnet/weights/locnet_weights.pt (package data): simulate the training drives (procedural worlds,
+# never the evaluation routes), then train LocNet on them. HDL-64 and VLP-16 drives train one set of weights:
+# VLP-16 scans fill rings 0-15 of the 64-row image (the rest stay zero), so the same network serves both sensors.
 # Usage: tools/train_weights.sh [WORK_DIR]   (default /tmp/locnet_train; ~2 MB per simulated scan)
 set -euo pipefail
 cd "$(dirname "$0")/.."
