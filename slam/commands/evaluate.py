@@ -6,10 +6,9 @@ import time
 from pathlib import Path
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from slam.commands.common import ConfigOption, SetOption, console, fail, make_config, run_guarded
+from slam.commands.common import ConfigOption, ProgressBar, SetOption, console, fail, make_config, run_guarded
 from slam.config import save_config
 
 EPILOG = """
@@ -28,7 +27,7 @@ def command(
         ..., "--out", "-o", help="Output folder: report.md, tables.md, results.csv, *.png, config.yaml."
     ),
     weights: Path | None = typer.Option(
-        None, "--weights", help="LocNet weights (default: the shipped data/locnet_weights.pt)."
+        None, "--weights", help="LocNet weights (default: the weights shipped with locnet)."
     ),
     cache: Path | None = typer.Option(
         None, "--cache", help="Cache of simulated-drive descriptors (default ~/.cache/locnet-slam)."
@@ -37,7 +36,8 @@ def command(
     sets: list[str] | None = SetOption,
 ) -> None:
     """F1max over exhaustive pair matching (Tables I, II), PR curves and localization probability (Fig. 4)."""
-    from locnet.evaluate import LABELS, Evaluation, write_outputs
+    from locnet.evaluate import LABELS
+    from slam.paper_evaluation import Evaluation, write_outputs
 
     config = make_config(config_path, sets)
     try:
@@ -45,8 +45,7 @@ def command(
     except ValueError as exc:
         fail(str(exc))
     started = time.perf_counter()
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  TimeRemainingColumn(), console=console) as bar:  # fmt: skip
+    with ProgressBar() as bar:
 
         def on_stage(name: str):
             task = bar.add_task(name, total=None)
