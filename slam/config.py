@@ -28,6 +28,9 @@ class DataConfig(_Section):
 
 class SimConfig(_Section):
     route: str = Field("town", description="built-in route name, kittiXX, or a KITTI/TUM trajectory file")
+    world: Literal["town", "heldout"] = Field(
+        "town", description="world family: town (training and tuning) | heldout (evaluation only, never train on it)"
+    )
     sensor: Literal["hdl64", "vlp16", "os1-128"] = "hdl64"
     session: int = Field(0, description="0: mapping drive; k > 0: a later drive with documented changes")
     seed: int = 0

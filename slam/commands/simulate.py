@@ -35,6 +35,8 @@ Examples:
   locnet-slam simulate --route kitti00 --sensor hdl64 --session 1 --out logs/k00s1 --frames 0:500
 
   locnet-slam simulate --route procedural:7 --sensor vlp16 --out train/p7 --rerun spawn
+
+  locnet-slam simulate --route kitti00 --world heldout --out eval/k00_heldout   (evaluation only)
 """
 
 
@@ -44,6 +46,9 @@ def command(
     ),
     route: str | None = typer.Option(
         None, "--route", help="town | procedural:SEED | kitti00/02/05/06/08 | a KITTI/TUM trajectory file."
+    ),
+    world: str | None = typer.Option(
+        None, "--world", help="World family: town (training, default) | heldout (evaluation only: never train on it)."
     ),
     sensor: str | None = typer.Option(None, "--sensor", help="hdl64 | vlp16 | os1-128"),
     session: int | None = typer.Option(None, "--session", help="0: mapping drive; k > 0: a later drive with changes."),
@@ -56,7 +61,7 @@ def command(
 ) -> None:
     """Simulate LiDAR scans along a route in a procedural town and write them as a KITTI sequence."""
     config = make_config(config_path, sets)
-    for field, value in (("route", route), ("sensor", sensor), ("session", session), ("seed", seed)):
+    for field, value in (("route", route), ("world", world), ("sensor", sensor), ("session", session), ("seed", seed)):
         if value is not None:
             try:
                 setattr(config.sim, field, value)
@@ -94,6 +99,7 @@ def command(
             written = run_guarded(
                 simulate_drive, sim.route, sim.sensor, sim.session, out, selection, sim.seed, progress=False,
                 overwrite=overwrite, lateral_offset=sim.lateral_offset, frame_spacing=sim.frame_spacing, on_scan=on_scan,
+                world=sim.world,
             )  # fmt: skip
         except ValueError as exc:
             fail(str(exc))
@@ -107,6 +113,7 @@ def command(
     table.add_row(
         "route", f"{sim.route} ({loaded.length:.0f} m, {len(loaded)} poses), session {sim.session}, seed {sim.seed}"
     )
+    table.add_row("world", sim.world)
     table.add_row("sensor", sim.sensor)
     table.add_row("frames", str(len(counts)))
     table.add_row("points per scan", f"min {min(counts)} / mean {int(np.mean(counts))} / max {max(counts)}")

@@ -9,14 +9,15 @@ training). ``simulate_drive(...)`` writes::
     OUT/sequences/00/fields/NNNNNN.npz     ring (uint8, 0 = top beam), time (float32, s after the stamp)
     OUT/poses/00.txt                       ground truth, KITTI camera frame (P_cam = Tr @ P_velo @ inv(Tr))
     OUT/world_T_origin.txt                 the world pose of the first written scan (4x4), also in sim.json
-    OUT/sim.json                           route, sensor, session, seed, frames, changes, world summary
+    OUT/sim.json                           route, world family, sensor, session, seed, frames, changes, world summary
 
 Ground truth starts at the identity (KITTI's convention); ``world_T_origin`` relates sessions: the session-1
 scan j lies at ``inv(W0) @ W1 @ P1[j]`` in session 0's frame (W = world_T_origin, P = LiDAR poses).
 
 Sessions k > 0 also shift the driving line sideways by a smooth offset of at most ``SimConfig.lateral_offset``
 (two sines of the travelled distance, 230 m and 97 m wavelengths, seeded phases); see ``slam.sim.world``
-for the world changes.
+for the world changes. ``world`` picks the world family (``slam.sim.families``): ``"town"``, the training family
+and the default, or ``"heldout"``, for evaluation only (never train or tune on it).
 """
 
 from __future__ import annotations
@@ -35,9 +36,10 @@ from scipy.spatial.transform import Rotation
 from slam import __version__
 from slam.datasets.base import FrameRange
 from slam.datasets.kitti import read_calib_tr
+from slam.sim.families import make_world
 from slam.sim.routes import Route, load_route, shared_data_dir
 from slam.sim.sensors import SensorProfile, get_sensor, measure
-from slam.sim.world import LABEL, SESSION_CLASSES, DynamicAgents, MeshArrays, World
+from slam.sim.world import LABEL, SESSION_CLASSES, DynamicAgents, MeshArrays
 from slam.types import DataError, Frame, inv
 
 # KITTI 00's camera projections (shared data holds only its Tr line); cameras are not simulated.
@@ -70,13 +72,14 @@ class DriveSimulator:
     """Scans of one session's drive along ``route_poses`` (the mapping drive's line, world_T_lidar)."""
 
     def __init__(self, route_poses: np.ndarray, sensor: str | SensorProfile = "hdl64", session: int = 0, seed: int = 0,
-                 stamps: np.ndarray | None = None, lateral_offset: float = 0.3, repeat: float | None = None):  # fmt: skip
+                 stamps: np.ndarray | None = None, lateral_offset: float = 0.3, repeat: float | None = None,
+                 world: str = "town"):  # fmt: skip
         self.sensor = get_sensor(sensor) if isinstance(sensor, str) else sensor
         self.session, self.seed = int(session), int(seed)
         route_poses = np.asarray(route_poses, dtype=float)
         if route_poses.ndim != 3 or route_poses.shape[1:] != (4, 4) or len(route_poses) < 2:
             raise ValueError(f"route poses must be (T >= 2, 4, 4), got {route_poses.shape}")
-        self.world = World(route_poses, seed, session, repeat=repeat)  # repeat: see World
+        self.world = make_world(world, route_poses, seed, session, repeat)  # repeat: see StreetWorld
         self.agents = DynamicAgents(self.world, session, seed)
         self.stamps = np.arange(len(route_poses)) * self.sensor.period if stamps is None else np.asarray(stamps, float)
         offsets = lateral_offsets(route_poses, lateral_offset, seed, session)
@@ -173,6 +176,7 @@ def simulate_drive(
     frame_spacing: float = 0.0,
     on_scan=None,
     repeat: float | None = None,
+    world: str = "town",
 ) -> Path:
     """Simulate ``route`` with ``sensor`` and write a KITTI sequence to ``out`` (atomically); returns ``out``.
 
@@ -180,7 +184,8 @@ def simulate_drive(
     ``progress`` shows a progress bar (the CLI draws its own through ``on_scan``).
 
     ``on_scan(i, frame, world_T_lidar)`` is called after each scan is written (progress, visualization).
-    ``repeat``: the world repeats with this period (m), see ``World`` (perceptual-aliasing tests).
+    ``repeat``: the world repeats with this period (m), see ``StreetWorld`` (perceptual-aliasing tests).
+    ``world``: the world family, ``"town"`` (training) or ``"heldout"`` (evaluation only), see ``slam.sim.families``.
     """
     out = Path(out)
     if out.exists() and not overwrite:
@@ -193,7 +198,7 @@ def simulate_drive(
         indices = (frames or FrameRange()).indices(len(loaded))
     except ValueError as exc:
         raise ValueError(f"route {route} ({len(loaded)} poses): {exc}") from None
-    simulator = DriveSimulator(loaded.poses, profile, session, seed, loaded.stamps, lateral_offset, repeat)
+    simulator = DriveSimulator(loaded.poses, profile, session, seed, loaded.stamps, lateral_offset, repeat, world)
     Tr = kitti_tr()
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f"{out.name}.tmp-", dir=out.parent))
@@ -234,6 +239,7 @@ def simulate_drive(
             "version": SIM_VERSION,
             "locnet_slam_version": __version__,
             "route": route,
+            "world_family": world,
             "route_poses": len(loaded),
             "route_length_m": loaded.length,
             "frame_spacing_m": frame_spacing,
@@ -269,7 +275,7 @@ def _changes(session: int, lateral_offset: float, offsets: np.ndarray) -> dict:
         "classes": list(SESSION_CLASSES),
         "parked_car": "each gone with p=0.15, moved 2-6 m along the curb with p=0.15",
         "new_object": "new parked cars, bins/containers, barriers (~1 per 100 m of street side)",
-        "tree": "crown radius scaled by 0.75-1.25",
+        "tree": "vegetation scaled by 0.75-1.25 (crown radius; hedge height and bush size in the held-out family)",
         "dynamic": "moving vehicles (4-12 m/s, lanes at 2.6-3.4 m beside the route) and pedestrians on sidewalks",
         "lateral_offset": {"max_m": lateral_offset, "wavelengths_m": [230.0, 97.0],
                            "applied_min_m": float(offsets.min()), "applied_max_m": float(offsets.max())},

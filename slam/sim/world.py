@@ -1,7 +1,13 @@
-"""A procedural town built around a route, deterministic from a seed, raycast with Open3D (Embree).
+"""Procedural worlds built around a route, deterministic from a seed, raycast with Open3D (Embree).
 
-Layout: the route is the street's centreline. The road's half width varies smoothly with position (4.5-7 m);
-a 12 cm curb raises the sidewalk. Building blocks stand behind the sidewalk with random setbacks and gaps:
+Two world families share the machinery of ``StreetWorld`` (tiles, caching, raycasting, placement along the
+streets, clearance checks, session changes, primitives): ``World`` (family ``"town"``, below) is the
+**training family**: every training and tuning run (LocNet weights, thresholds, MCL and verification gates)
+uses it. ``slam.sim.heldout.HeldoutWorld`` (family ``"heldout"``) is built differently and is for evaluation
+only: it must never be used for training or tuning. ``slam.sim.families.make_world`` picks one by name.
+
+The town family's layout: the route is the street's centreline. The road's half width varies smoothly with
+position (4.5-7 m); a 12 cm curb raises the sidewalk. Building blocks stand behind the sidewalk with random setbacks and gaps:
 rotated boxes, L-shapes (two boxes) and convex polygons, extruded to 4-30 m; walls and fences fill some
 gaps; trees (trunk + crown), poles (some carrying signs) line the sidewalk; cars park along the curb. A coarse
 "district" field (60 m cells) sets how dense, tall and green each place is, so places differ. The ground is
@@ -17,12 +23,14 @@ Session changes (session k > 0; session 0 is the mapping drive). Only these obje
 - ``dynamic`` (not part of the static world): moving vehicles in the lanes beside the ego line and pedestrians
   on the sidewalks (see ``DynamicAgents``).
 - the driving line is offset laterally (see ``slam.sim.simulate``).
-Buildings, walls, poles, signs and the ground are identical in every session.
+Buildings, walls, poles, signs and the ground are identical in every session. Both families keep these
+semantics and the label set ``LABELS``.
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 
@@ -44,6 +52,7 @@ LABEL = {name: i for i, name in enumerate(LABELS)}
 SESSION_CLASSES = ("parked_car", "new_object", "tree", "dynamic")  # what may differ between sessions
 _CODE = {"district": 1, "building": 2, "wall": 3, "tree": 4, "pole": 5, "car": 6, "new": 7, "car_change": 8,
          "tree_change": 9, "dynamic": 10}  # fmt: skip
+NEW_OBJECT_RATE = 0.01  # new objects per metre of street side and cell row (session k > 0)
 
 
 @dataclass
@@ -83,9 +92,9 @@ class MeshArrays:
         )  # fmt: skip
 
 
-def cell_rng(seed: int, code: str, ix: int, iy: int, session: int = 0) -> np.random.Generator:
-    """The generator of one world cell: a function of position and seed only."""
-    return np.random.default_rng([seed & 0xFFFFFFFF, _CODE[code], ix + (1 << 24), iy + (1 << 24), session])
+def cell_rng(seed: int, code: int, ix: int, iy: int, session: int = 0) -> np.random.Generator:
+    """The generator of one world cell: a function of position, seed and object class code only."""
+    return np.random.default_rng([seed & 0xFFFFFFFF, code, ix + (1 << 24), iy + (1 << 24), session])
 
 
 # --- primitive meshes -------------------------------------------------------------------------------------
@@ -119,6 +128,8 @@ def _inside_convex(polygon: np.ndarray, points: np.ndarray) -> np.ndarray:
 def _template(kind: str) -> tuple[np.ndarray, np.ndarray]:
     if kind == "sphere":
         mesh = o3d.geometry.TriangleMesh.create_sphere(radius=1.0, resolution=6)
+    elif kind == "cone":  # unit cone, base at z = 0, tip at z = 1
+        mesh = o3d.geometry.TriangleMesh.create_cone(radius=1.0, height=1.0, resolution=8, split=1)
     else:  # unit cylinder along z from 0 to 1
         mesh = o3d.geometry.TriangleMesh.create_cylinder(radius=1.0, height=1.0, resolution=8, split=1)
         mesh.translate((0, 0, 0.5))
@@ -135,21 +146,30 @@ def merge(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.nd
     return np.vstack([v for v, _ in parts]), np.vstack([t + o for (_, t), o in zip(parts, offsets)])
 
 
-# --- the world ------------------------------------------------------------------------------------------
+# --- the shared machinery --------------------------------------------------------------------------------
 
 
-class World:
-    """Static world of one session around ``route_poses`` (T, 4, 4); meshes per 100 m tile, scenes cached."""
+class StreetWorld:
+    """Static world of one session around ``route_poses`` (T, 4, 4); meshes per 100 m tile, scenes cached.
+
+    A family fills in its fields over the plane (``road_half_width``, ``ground_height``, ``ground_reflectance``)
+    and its object layers (``layers``: a cell size dividing ``TILE`` and the method that builds one cell's
+    objects); the tiles, caching, raycasting, placement, clearance checks and session changes are shared.
+    """
+
+    family: str
+    codes: dict[str, int]  # object class -> generator code (distinct per family, so families never share draws)
 
     def __init__(self, route_poses: np.ndarray, seed: int = 0, session: int = 0, cache_tiles: int = 96,
                  repeat: float | None = None):  # fmt: skip
-        """``repeat``: a period (m, a multiple of 12.5) after which the world repeats itself in x and y: cells
-        (ix mod k, iy mod k) share their generator and the road width and districts repeat too, so a straight
-        street passes identical blocks (perceptual aliasing tests). None: every place differs."""
+        """``repeat``: a period (m, a multiple of every cell size) after which the world repeats itself in x and
+        y: cells (ix mod k, iy mod k) share their generator and the road width and districts repeat too, so a
+        straight street passes identical blocks (perceptual aliasing tests). None: every place differs."""
         self.seed = int(seed)
         self.session = int(session)
-        if repeat is not None and (repeat <= 0 or (repeat / BLOCK_CELL) % 1 or (repeat / STREET_CELL) % 1):
-            raise ValueError(f"repeat must be a positive multiple of {BLOCK_CELL} m, got {repeat}")
+        cells = [cell for cell, _ in self.layers()]
+        if repeat is not None and (repeat <= 0 or any((repeat / cell) % 1 for cell in cells)):
+            raise ValueError(f"repeat must be a positive multiple of {', '.join(map(str, cells))} m, got {repeat}")
         self.repeat = repeat
         xyz = route_poses[:, :3, 3]
         # A dense centreline (<= 0.5 m spacing) so that distances to the street are accurate.
@@ -165,7 +185,7 @@ class World:
         self._cache_tiles = cache_tiles
         self._scenes: OrderedDict[tuple, tuple[o3d.t.geometry.RaycastingScene, MeshArrays]] = OrderedDict()
 
-    # -- fields over the plane
+    # -- fields over the plane; a family defines road_half_width, ground_height, ground_reflectance and layers
     def _wrap(self, xy: np.ndarray) -> np.ndarray:
         return xy if self.repeat is None else np.mod(xy, self.repeat)
 
@@ -173,52 +193,52 @@ class World:
         if self.repeat is not None:
             k = int(round(self.repeat / cell))
             ix, iy = ix % k, iy % k
-        return cell_rng(self.seed, code, ix, iy, session)
+        return cell_rng(self.seed, self.codes[code], ix, iy, session)
 
     def road_half_width(self, xy: np.ndarray) -> np.ndarray:
-        xy = self._wrap(xy)
-        phase = (self.seed % 997) * 0.37
-        return 5.75 + 1.25 * np.sin(xy[..., 0] / 97.0 + phase) * np.cos(xy[..., 1] / 83.0 - phase)
+        raise NotImplementedError
+
+    def ground_height(self, xy: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def ground_reflectance(self, distance: np.ndarray, edge: np.ndarray) -> np.ndarray:
+        """Reflectance of the ground at ``distance`` from the centreline where the road edge is at ``edge``."""
+        raise NotImplementedError
+
+    def layers(self) -> tuple[tuple[float, Callable[[int, int], list[Obj]]], ...]:
+        """(cell size dividing ``TILE``, the method building one cell's objects) of each layer, in build order."""
+        raise NotImplementedError
 
     def street_distance(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Distance to the centreline and the nearest centreline sample's index."""
         return self.tree.query(xy)
 
-    def ground_height(self, xy: np.ndarray) -> np.ndarray:
-        """Road height interpolated from the route (inverse distance over nearby samples), plus the curb."""
+    def road_level(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Road height at the centre interpolated from the route (inverse distance over nearby samples), and
+        the distance to the centreline."""
         distance, index = self.tree.query(xy, k=min(8, len(self.centreline)))
         weights = 1.0 / (distance**2 + 1.0)
         road = (self.centreline[index, 2] * weights).sum(-1) / weights.sum(-1) - SENSOR_HEIGHT
-        return road + CURB * (distance[..., 0] > self.road_half_width(xy))
-
-    def district(self, xy: np.ndarray) -> dict:
-        rng = cell_rng(self.seed, "district", *np.floor(self._wrap(xy) / DISTRICT_CELL).astype(int))
-        return {
-            "building": rng.uniform(0.15, 0.95),
-            "height": rng.choice([6.0, 10.0, 16.0, 24.0], p=[0.3, 0.35, 0.25, 0.1]),
-            "tree": rng.uniform(0.0, 0.55),
-            "car": rng.uniform(0.05, 0.6),
-            "wall": rng.uniform(0.0, 0.6),
-            "pole": rng.uniform(0.05, 0.3),
-        }
+        return road, distance[..., 0]
 
     # -- objects of one tile
     def tile_objects(self, tile: tuple[int, int]) -> list[Obj]:
         objects: list[Obj] = []
         origin = np.array(tile, dtype=float) * TILE
-        for ix, iy in _cells(origin, BLOCK_CELL):
-            objects += self._block_cell(ix, iy)
-        for ix, iy in _cells(origin, STREET_CELL):
-            objects += self._street_cell(ix, iy)
+        for cell, build in self.layers():
+            for ix, iy in _cells(origin, cell):
+                objects += build(ix, iy)
         return objects
 
-    def _placement(self, rng: np.random.Generator, ix: int, iy: int, cell: float, band: tuple[float, float]):
-        """A random spot of the cell, snapped into a band of offsets beyond the road edge of its nearest street.
+    def _placement(self, rng: np.random.Generator, ix: int, iy: int, cell: float, band: tuple[float, float],
+                   spot: np.ndarray | None = None):  # fmt: skip
+        """A spot of the cell (random unless given), snapped into a band of offsets beyond the road edge of its
+        nearest street.
 
         Only cells that straddle the band place anything, so narrow bands get about one candidate per cell
         of street length. Returns (centre, street heading, outward unit normal) or None.
         """
-        spot = (np.array([ix, iy]) + rng.uniform(0, 1, 2)) * cell
+        spot = (np.array([ix, iy]) + rng.uniform(0, 1, 2)) * cell if spot is None else spot
         distance, index = self.street_distance(spot)
         edge = self.road_half_width(self.centreline[index, :2])
         if not band[0] - cell / 2 <= distance - edge <= band[1] + cell / 2:
@@ -251,6 +271,148 @@ class World:
         centre = footprint.mean(axis=0)
         nearby = self.tree.query_ball_point(centre, float(np.max(np.linalg.norm(footprint - centre, axis=1))))
         return not np.any(_inside_convex(footprint, self.centreline[nearby, :2]))
+
+    # -- what changes between sessions (shared by the families)
+    def vegetation_scale(self, ix: int, iy: int, cell: float) -> float:
+        """Session k > 0: vegetation of the cell grows or shrinks by x 0.75-1.25; 1 in session 0."""
+        if self.session == 0:
+            return 1.0
+        return float(self._rng("tree_change", ix, iy, cell, self.session).uniform(0.75, 1.25))
+
+    def parked_vehicle(self, ix: int, iy: int, cell: float, center: np.ndarray, heading: float, length: float,
+                       width: float, reflectance: float, shape=None) -> list[Obj]:  # fmt: skip
+        """A vehicle parked at the curb, ``shape(center, heading, length, width, ground)`` (default ``_car``).
+
+        Session k > 0: gone with probability 0.15 or moved 2-6 m along the curb with probability 0.15."""
+        if self.session > 0:
+            change = self._rng("car_change", ix, iy, cell, self.session)
+            fate, shift = change.random(), change.choice([-1, 1]) * change.uniform(2.0, 6.0)
+            if fate < 0.15:
+                return []  # gone
+            if fate < 0.3:
+                center = center + shift * np.array([np.cos(heading), np.sin(heading)])  # moved along the curb
+        if not self._clear_of_streets(rectangle(center, heading, length, width), -2.2):
+            return []
+        mesh = (shape or _car)(center, heading, length, width, self.ground_height(center))
+        return [Obj("parked_car", ("parked_car", ix, iy), *mesh, reflectance)]
+
+    def new_objects(self, ix: int, iy: int, cell: float) -> list[Obj]:
+        """Session k > 0: new parked cars, bins/containers and barriers at the curb or on the sidewalk."""
+        rng = self._rng("new", ix, iy, cell, self.session)
+        place = self._placement(rng, ix, iy, cell, (-1.3, 1.5))
+        u, kind, reflectance = rng.random(), rng.choice(3), rng.uniform(0.2, 0.8)
+        if place is None or u > NEW_OBJECT_RATE * cell:
+            return []
+        center, heading, _ = place
+        base = float(self.ground_height(center))
+        if kind == 0:
+            mesh = _car(center, heading, rng.uniform(3.9, 4.9), rng.uniform(1.65, 1.9), base)
+        elif kind == 1:  # bin / container
+            mesh = prism(
+                rectangle(center, heading, rng.uniform(0.8, 6.0), rng.uniform(0.8, 2.4)),
+                base - 0.1,
+                base + rng.uniform(1.0, 2.6),
+            )
+        else:  # construction barrier
+            mesh = prism(rectangle(center, heading, rng.uniform(2.0, 6.0), 0.3), base - 0.1, base + 1.0)
+        if not self._clear_of_streets(mesh[0][:, :2], -2.2):
+            return []
+        return [Obj("new_object", ("new_object", ix, iy), *mesh, reflectance)]
+
+    # -- meshes, tiles and scenes
+    def ground(self, tile: tuple[int, int]) -> MeshArrays:
+        n = int(TILE / GROUND_STEP) + 1
+        gx, gy = np.meshgrid(np.linspace(0, TILE, n), np.linspace(0, TILE, n), indexing="ij")
+        xy = np.column_stack([gx.ravel(), gy.ravel()]) + np.array(tile) * TILE
+        vertices = np.column_stack([xy, self.ground_height(xy)]).astype(np.float32)
+        a = (np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]).ravel()
+        triangles = np.vstack([np.column_stack([a, a + n, a + n + 1]), np.column_stack([a, a + n + 1, a + 1])]).astype(
+            np.uint32
+        )
+        centroid = vertices[triangles].mean(axis=1)[:, :2]
+        distance, _ = self.street_distance(centroid)
+        reflectance = self.ground_reflectance(distance, self.road_half_width(centroid)).astype(np.float32)
+        return MeshArrays(vertices, triangles, reflectance, np.zeros(len(triangles), np.uint8))
+
+    def tile_mesh(self, tile: tuple[int, int]) -> MeshArrays:
+        if tile in self._tiles:
+            self._tiles.move_to_end(tile)
+            return self._tiles[tile]
+        objects = self.tile_objects(tile)
+        mesh = MeshArrays.concatenate([self.ground(tile)] + ([MeshArrays.from_objects(objects)] if objects else []))
+        self._tiles[tile] = mesh
+        if len(self._tiles) > self._cache_tiles:
+            self._tiles.popitem(last=False)
+        return mesh
+
+    def tiles_near(self, xy: np.ndarray, radius: float) -> tuple[tuple[int, int], ...]:
+        lo = np.floor((xy - radius) / TILE).astype(int)
+        hi = np.floor((xy + radius) / TILE).astype(int)
+        tiles = []
+        for tx in range(lo[0], hi[0] + 1):
+            for ty in range(lo[1], hi[1] + 1):
+                nearest = np.clip(xy, np.array([tx, ty]) * TILE, (np.array([tx, ty]) + 1) * TILE)
+                if np.linalg.norm(nearest - xy) < radius:
+                    tiles.append((tx, ty))
+        return tuple(tiles)
+
+    def scene(self, xy: np.ndarray, radius: float) -> tuple[o3d.t.geometry.RaycastingScene, MeshArrays]:
+        """A raycasting scene of every tile within ``radius`` (cached per tile set, least recently used evicted)."""
+        key = self.tiles_near(np.asarray(xy, dtype=float), radius)
+        if key in self._scenes:
+            self._scenes.move_to_end(key)
+            return self._scenes[key]
+        mesh = MeshArrays.concatenate([self.tile_mesh(t) for t in key])
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(o3d.core.Tensor(mesh.vertices), o3d.core.Tensor(mesh.triangles))
+        self._scenes[key] = (scene, mesh)
+        if len(self._scenes) > 3:
+            self._scenes.popitem(last=False)
+        return scene, mesh
+
+    def summary(self) -> dict:
+        counts: dict[str, int] = {}
+        for mesh in self._tiles.values():
+            labels, n = np.unique(mesh.label, return_counts=True)
+            for label, count in zip(labels, n):
+                counts[LABELS[label]] = counts.get(LABELS[label], 0) + int(count)
+        return {"family": self.family, "tiles_built": len(self._tiles), "tile_size_m": TILE,
+                "triangles_by_class_in_cached_tiles": counts}  # fmt: skip
+
+
+class World(StreetWorld):
+    """The town family (``"town"``), the training family: every training and tuning run uses it."""
+
+    family = "town"
+    codes = _CODE
+
+    def layers(self):
+        return ((BLOCK_CELL, self._block_cell), (STREET_CELL, self._street_cell))
+
+    def road_half_width(self, xy: np.ndarray) -> np.ndarray:
+        xy = self._wrap(xy)
+        phase = (self.seed % 997) * 0.37
+        return 5.75 + 1.25 * np.sin(xy[..., 0] / 97.0 + phase) * np.cos(xy[..., 1] / 83.0 - phase)
+
+    def ground_height(self, xy: np.ndarray) -> np.ndarray:
+        """The road's height (``road_level``), plus the curb."""
+        road, distance = self.road_level(xy)
+        return road + CURB * (distance > self.road_half_width(xy))
+
+    def ground_reflectance(self, distance: np.ndarray, edge: np.ndarray) -> np.ndarray:
+        # asphalt, sidewalk, then grass/gravel verges
+        return np.where(distance < edge, 0.1, np.where(distance < edge + 4.0, 0.3, 0.45))
+
+    def district(self, xy: np.ndarray) -> dict:
+        rng = cell_rng(self.seed, self.codes["district"], *np.floor(self._wrap(xy) / DISTRICT_CELL).astype(int))
+        return {
+            "building": rng.uniform(0.15, 0.95),
+            "height": rng.choice([6.0, 10.0, 16.0, 24.0], p=[0.3, 0.35, 0.25, 0.1]),
+            "tree": rng.uniform(0.0, 0.55),
+            "car": rng.uniform(0.05, 0.6),
+            "wall": rng.uniform(0.0, 0.6),
+            "pole": rng.uniform(0.05, 0.3),
+        }
 
     def _block_cell(self, ix: int, iy: int) -> list[Obj]:
         out = []
@@ -309,8 +471,7 @@ class World:
         )
         if place is not None and u < self.district(place[0])["tree"]:
             center = place[0]
-            if self.session > 0:
-                crown_r *= self._rng("tree_change", ix, iy, STREET_CELL, self.session).uniform(0.75, 1.25)
+            crown_r *= self.vegetation_scale(ix, iy, STREET_CELL)
             if self._clear_of_streets(center[None], 0.5):
                 base = float(self.ground_height(center))
                 trunk = scaled("cylinder", np.array([*center, base - 0.1]), np.array([trunk_r, trunk_r, trunk_h + 0.3]))
@@ -346,108 +507,10 @@ class World:
         )
         if place is not None and u < self.district(place[0])["car"]:
             center, heading, _ = place
-            if self.session > 0:
-                change = self._rng("car_change", ix, iy, STREET_CELL, self.session)
-                fate, shift = change.random(), change.choice([-1, 1]) * change.uniform(2.0, 6.0)
-                if fate < 0.15:
-                    center = None  # gone
-                elif fate < 0.3:
-                    center = center + shift * np.array([np.cos(heading), np.sin(heading)])  # moved along the curb
-            if center is not None and self._clear_of_streets(rectangle(center, heading, length, width), -2.2):
-                out.append(
-                    Obj(
-                        "parked_car",
-                        ("parked_car", ix, iy),
-                        *_car(center, heading, length, width, self.ground_height(center)),
-                        reflectance,
-                    )
-                )
+            out += self.parked_vehicle(ix, iy, STREET_CELL, center, heading, length, width, reflectance)
         if self.session > 0:
-            out += self._new_objects(ix, iy)
+            out += self.new_objects(ix, iy, STREET_CELL)
         return out
-
-    def _new_objects(self, ix: int, iy: int) -> list[Obj]:
-        rng = self._rng("new", ix, iy, STREET_CELL, self.session)
-        place = self._placement(rng, ix, iy, STREET_CELL, (-1.3, 1.5))
-        u, kind, reflectance = rng.random(), rng.choice(3), rng.uniform(0.2, 0.8)
-        if place is None or u > 0.05:
-            return []
-        center, heading, _ = place
-        base = float(self.ground_height(center))
-        if kind == 0:
-            mesh = _car(center, heading, rng.uniform(3.9, 4.9), rng.uniform(1.65, 1.9), base)
-        elif kind == 1:  # bin / container
-            mesh = prism(
-                rectangle(center, heading, rng.uniform(0.8, 6.0), rng.uniform(0.8, 2.4)),
-                base - 0.1,
-                base + rng.uniform(1.0, 2.6),
-            )
-        else:  # construction barrier
-            mesh = prism(rectangle(center, heading, rng.uniform(2.0, 6.0), 0.3), base - 0.1, base + 1.0)
-        if not self._clear_of_streets(mesh[0][:, :2], -2.2):
-            return []
-        return [Obj("new_object", ("new_object", ix, iy), *mesh, reflectance)]
-
-    # -- meshes, tiles and scenes
-    def ground(self, tile: tuple[int, int]) -> MeshArrays:
-        n = int(TILE / GROUND_STEP) + 1
-        gx, gy = np.meshgrid(np.linspace(0, TILE, n), np.linspace(0, TILE, n), indexing="ij")
-        xy = np.column_stack([gx.ravel(), gy.ravel()]) + np.array(tile) * TILE
-        vertices = np.column_stack([xy, self.ground_height(xy)]).astype(np.float32)
-        a = (np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]).ravel()
-        triangles = np.vstack([np.column_stack([a, a + n, a + n + 1]), np.column_stack([a, a + n + 1, a + 1])]).astype(
-            np.uint32
-        )
-        centroid = vertices[triangles].mean(axis=1)[:, :2]
-        distance, _ = self.street_distance(centroid)
-        edge = self.road_half_width(centroid)
-        # asphalt, sidewalk, then grass/gravel verges
-        reflectance = np.where(distance < edge, 0.1, np.where(distance < edge + 4.0, 0.3, 0.45)).astype(np.float32)
-        return MeshArrays(vertices, triangles, reflectance, np.zeros(len(triangles), np.uint8))
-
-    def tile_mesh(self, tile: tuple[int, int]) -> MeshArrays:
-        if tile in self._tiles:
-            self._tiles.move_to_end(tile)
-            return self._tiles[tile]
-        objects = self.tile_objects(tile)
-        mesh = MeshArrays.concatenate([self.ground(tile)] + ([MeshArrays.from_objects(objects)] if objects else []))
-        self._tiles[tile] = mesh
-        if len(self._tiles) > self._cache_tiles:
-            self._tiles.popitem(last=False)
-        return mesh
-
-    def tiles_near(self, xy: np.ndarray, radius: float) -> tuple[tuple[int, int], ...]:
-        lo = np.floor((xy - radius) / TILE).astype(int)
-        hi = np.floor((xy + radius) / TILE).astype(int)
-        tiles = []
-        for tx in range(lo[0], hi[0] + 1):
-            for ty in range(lo[1], hi[1] + 1):
-                nearest = np.clip(xy, np.array([tx, ty]) * TILE, (np.array([tx, ty]) + 1) * TILE)
-                if np.linalg.norm(nearest - xy) < radius:
-                    tiles.append((tx, ty))
-        return tuple(tiles)
-
-    def scene(self, xy: np.ndarray, radius: float) -> tuple[o3d.t.geometry.RaycastingScene, MeshArrays]:
-        """A raycasting scene of every tile within ``radius`` (cached per tile set, least recently used evicted)."""
-        key = self.tiles_near(np.asarray(xy, dtype=float), radius)
-        if key in self._scenes:
-            self._scenes.move_to_end(key)
-            return self._scenes[key]
-        mesh = MeshArrays.concatenate([self.tile_mesh(t) for t in key])
-        scene = o3d.t.geometry.RaycastingScene()
-        scene.add_triangles(o3d.core.Tensor(mesh.vertices), o3d.core.Tensor(mesh.triangles))
-        self._scenes[key] = (scene, mesh)
-        if len(self._scenes) > 3:
-            self._scenes.popitem(last=False)
-        return scene, mesh
-
-    def summary(self) -> dict:
-        counts: dict[str, int] = {}
-        for mesh in self._tiles.values():
-            labels, n = np.unique(mesh.label, return_counts=True)
-            for label, count in zip(labels, n):
-                counts[LABELS[label]] = counts.get(LABELS[label], 0) + int(count)
-        return {"tiles_built": len(self._tiles), "tile_size_m": TILE, "triangles_by_class_in_cached_tiles": counts}
 
 
 def _cells(origin: np.ndarray, cell: float):
@@ -471,11 +534,11 @@ def _car(
 class DynamicAgents:
     """Moving vehicles and pedestrians of a later session, driving/walking along the route's streets."""
 
-    def __init__(self, world: World, session: int, seed: int):
+    def __init__(self, world: StreetWorld, session: int, seed: int):
         self.world = world
         line = world.centreline
         self.arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line[:, :2], axis=0), axis=1))])
-        rng = cell_rng(seed, "dynamic", 0, 0, session)
+        rng = cell_rng(seed, world.codes["dynamic"], 0, 0, session)
         length = self.arc[-1]
         vehicles, walkers = int(length / 50.0) if session > 0 else 0, int(length / 40.0) if session > 0 else 0
         self.start = rng.uniform(0, length, vehicles + walkers)
