@@ -59,7 +59,7 @@ def command(
     config_path: Path | None = ConfigOption,
     sets: list[str] | None = SetOption,
 ) -> None:
-    """Simulate LiDAR scans along a route in a procedural town and write them as a KITTI sequence."""
+    """Simulate LiDAR scans along a route in a procedural world (town or held-out family), written as KITTI."""
     config = make_config(config_path, sets)
     for field, value in (("route", route), ("world", world), ("sensor", sensor), ("session", session), ("seed", seed)):
         if value is not None:

@@ -7,11 +7,11 @@ uses it. ``slam.sim.heldout.HeldoutWorld`` (family ``"heldout"``) is built diffe
 only: it must never be used for training or tuning. ``slam.sim.families.make_world`` picks one by name.
 
 The town family's layout: the route is the street's centreline. The road's half width varies smoothly with
-position (4.5-7 m); a 12 cm curb raises the sidewalk. Building blocks stand behind the sidewalk with random setbacks and gaps:
-rotated boxes, L-shapes (two boxes) and convex polygons, extruded to 4-30 m; walls and fences fill some
-gaps; trees (trunk + crown), poles (some carrying signs) line the sidewalk; cars park along the curb. A coarse
-"district" field (60 m cells) sets how dense, tall and green each place is, so places differ. The ground is
-a 1 m height field interpolated from the route's height.
+position (4.5-7 m); a 12 cm curb raises the sidewalk. Building blocks stand behind the sidewalk with random
+setbacks and gaps: rotated boxes, L-shapes (two boxes) and convex polygons, extruded to 4-30 m; walls and
+fences fill some gaps; trees (trunk + crown), poles (some carrying signs) line the sidewalk; cars park along
+the curb. A coarse "district" field (60 m cells) sets how dense, tall and green each place is, so places
+differ. The ground is a 1 m height field interpolated from the route's height.
 
 Every object is drawn from a random generator seeded by (seed, object class, world cell), never by route
 order, so a route that comes back sees what it saw, in either direction.
@@ -52,7 +52,7 @@ LABEL = {name: i for i, name in enumerate(LABELS)}
 SESSION_CLASSES = ("parked_car", "new_object", "tree", "dynamic")  # what may differ between sessions
 _CODE = {"district": 1, "building": 2, "wall": 3, "tree": 4, "pole": 5, "car": 6, "new": 7, "car_change": 8,
          "tree_change": 9, "dynamic": 10}  # fmt: skip
-NEW_OBJECT_RATE = 0.01  # new objects per metre of street side and cell row (session k > 0)
+NEW_OBJECT_RATE = 0.01  # session k > 0: new objects per metre of street side (a candidate per cell of street)
 
 
 @dataclass
