@@ -28,6 +28,9 @@ class DataConfig(Section):
 
 class SimConfig(Section):
     route: str = Field("town", description="town, procedural:SEED, kittiXX, or a KITTI/TUM trajectory file")
+    world: Literal["town", "heldout"] = Field(
+        "town", description="world family: town (training and tuning) | heldout (evaluation only, never train on it)"
+    )
     sensor: Literal["hdl64", "vlp16", "os1-128"] = Field("hdl64", description="simulated LiDAR")
     session: int = Field(0, description="0: the mapping drive; k > 0: a later drive of the same world, with changes")
     seed: int = Field(0, description="world seed: the same seed builds the same world")

@@ -29,14 +29,17 @@ def world_frame(log: DriveLog) -> tuple[str, np.ndarray]:
     """The world a log's ground truth lives in and the world pose of its first scan.
 
     Simulated logs carry ``sim.json`` (route, seed, world_T_origin) at their root: logs of one route and seed
-    share a world, so their scans become pairs across sessions. Other logs are a world of their own.
+    share a world (per world family), so their scans become pairs across sessions. Other logs are a world of
+    their own.
     """
     path = Path(log.path).resolve()
     for folder in (path, *path.parents[:2]):
         meta = folder / "sim.json"
         if meta.is_file():
             info = json.loads(meta.read_text())
-            return f"{info['route']}|seed={info['seed']}", np.asarray(info["world_T_origin"], dtype=float)
+            return f"{info['route']}|seed={info['seed']}|world={info.get('world_family', 'town')}", np.asarray(
+                info["world_T_origin"], dtype=float
+            )
     return str(path), np.eye(4)
 
 
