@@ -249,6 +249,9 @@ class EvalConfig(Section):
     localization_p: float = Field(
         3.0, description="a localization succeeds when the nearest map scan is within this (m)"
     )
+    worlds: list[Literal["town", "heldout"]] = Field(
+        ["town", "heldout"], description="world families evaluated: town (training family), heldout (never trained on)"
+    )
 
 
 class PipelineConfig(Section):

@@ -2,7 +2,10 @@
 
 Protocol (documented choices):
 - Drives: the simulator's worlds around the real KITTI ground-truth trajectories 00/02/05/06/08 (HDL-64,
-  session 0, world seed ``eval.seed``), every ``eval.frame_step``-th scan. Training used other worlds. The routes
+  session 0, world seed ``eval.seed``), every ``eval.frame_step``-th scan. Training used other worlds.
+- World families (``eval.worlds``): every table is computed on the training family (``town``: the generator
+  the weights were trained and the defaults tuned on, other seeds) and on the held-out family (``heldout``:
+  a differently built world that no training or tuning run touches); the gap between the two is reported. The routes
   keep KITTI's x, y and heading; heights agree at revisits and the sensor sits level on the simulated road
   (``slam.sim.routes``): with KITTI's raw heights and attitude, revisits of 02 and 08 saw different worlds.
 - Table I/II: exhaustive matching of all scan pairs of one drive except those closer in time than
@@ -50,10 +53,12 @@ class Drive:
     session: int
     seed: int
     step: int
+    world: str = "town"
 
     @property
     def name(self) -> str:
-        return f"{self.route}-{self.sensor}-s{self.session}-seed{self.seed}-step{self.step}"
+        family = "" if self.world == "town" else f"-{self.world}"  # town caches keep their names
+        return f"{self.route}-{self.sensor}-s{self.session}-seed{self.seed}-step{self.step}{family}"
 
 
 def drive_descriptors(drive: Drive, representation: RepresentationConfig, cache_dir: Path,
@@ -67,7 +72,7 @@ def drive_descriptors(drive: Drive, representation: RepresentationConfig, cache_
     path = Path(cache_dir) / "eval" / f"{drive.name}-{key.hexdigest()[:12]}.npz"
     if path.is_file():
         return dict(np.load(path))
-    simulator = DriveSimulator(route.poses, drive.sensor, drive.session, drive.seed, route.stamps)
+    simulator = DriveSimulator(route.poses, drive.sensor, drive.session, drive.seed, route.stamps, world=drive.world)
     indices = np.arange(0, len(route), drive.step)
     columns: dict[str, list] = {"locnet": [], **{m: [] for m in HANDCRAFTED}}
     for k, index in enumerate(indices):
@@ -110,16 +115,20 @@ class Evaluation:
         locnet = self.fingerprinters.get("locnet")
         self.representation = locnet.representation if locnet else config.representation
 
-    def drive(self, route: str, sensor: str = "hdl64", session: int = 0, on_scan=None) -> dict:
-        return drive_descriptors(Drive(route, sensor, session, self.eval.seed, self.eval.frame_step),
+    def drive(self, world: str, route: str, sensor: str = "hdl64", session: int = 0, on_scan=None) -> dict:
+        return drive_descriptors(Drive(route, sensor, session, self.eval.seed, self.eval.frame_step, world),
                                  self.representation, self.cache_dir, on_scan)  # fmt: skip
 
-    def run(self, on_stage: Callable[[str], Callable | None] = lambda name: None) -> EvaluationResult:
+    def run(self, on_stage: Callable[[str], Callable | None] = lambda name: None) -> dict[str, EvaluationResult]:
+        """One result per world family of ``eval.worlds``, in that order."""
+        return {world: self._run_family(world, on_stage) for world in self.eval.worlds}
+
+    def _run_family(self, world: str, on_stage) -> EvaluationResult:
         e = self.eval
         three = 3.0
         result = EvaluationResult({}, {}, {}, {}, {})
         for sequence in e.sequences:
-            data = self.drive(f"kitti{sequence}", on_scan=on_stage(f"simulate kitti{sequence} hdl64 s0"))
+            data = self.drive(world, f"kitti{sequence}", on_scan=on_stage(f"simulate {world} kitti{sequence} hdl64 s0"))
             result.scans[sequence] = len(data["stamps"])
             for method, fp in self.fingerprinters.items():
                 curves = within_drive_curves(fp, method, data, sorted(set(e.distances) | {three}), e.exclude_window_s)
@@ -128,16 +137,16 @@ class Evaluation:
                 result.table2.setdefault(method, {})[f"Seq {sequence}"] = curves[three].f1max
                 result.curves[(f"Seq {sequence}", method)] = curves[three]
         if "00" in e.sequences:
-            self._cross_session(result, on_stage)
+            self._cross_session(world, result, on_stage)
         return result
 
-    def _cross_session(self, result: EvaluationResult, on_stage) -> None:
+    def _cross_session(self, world: str, result: EvaluationResult, on_stage) -> None:
         e = self.eval
         column = f"00 {e.cross_session_sensor} s0/s1"
         settings = [(e.cross_session_sensor, column), ("hdl64", None)]
         for sensor, name in settings:
-            map_data = self.drive("kitti00", sensor, 0, on_stage(f"simulate kitti00 {sensor} s0"))
-            query_data = self.drive("kitti00", sensor, 1, on_stage(f"simulate kitti00 {sensor} s1"))
+            map_data = self.drive(world, "kitti00", sensor, 0, on_stage(f"simulate {world} kitti00 {sensor} s0"))
+            query_data = self.drive(world, "kitti00", sensor, 1, on_stage(f"simulate {world} kitti00 {sensor} s1"))
             metric = np.linalg.norm(query_data["positions"][:, None, :] - map_data["positions"][None, :, :], axis=2)
             for method, fp in self.fingerprinters.items():
                 d = cross_session_distances(fp, method, map_data, query_data)
@@ -157,15 +166,13 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
 
 
-def write_outputs(result: EvaluationResult, config, out: Path, seconds: dict) -> dict[str, Path]:
-    """tables.md, results.csv, pr_curves.png, localization.png and report.md under ``out``."""
-    import matplotlib
+FAMILY_TITLES = {
+    "town": "training family (`town` generator: the weights' training worlds and the tuning runs; other seeds)",
+    "heldout": "held-out family (`heldout` generator: never used for training or tuning)",
+}
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    out.mkdir(parents=True, exist_ok=True)
-    e = config.eval
+def _family_tables(result: EvaluationResult, e) -> str:
     methods = list(result.table2)
     t1 = markdown_table(["Methods"] + [f"p={p:g}m" for p in e.distances],
                         [[LABELS[m]] + [f"{result.table1[m][p]:.3f}" for p in e.distances] for m in result.table1])  # fmt: skip
@@ -173,53 +180,101 @@ def write_outputs(result: EvaluationResult, config, out: Path, seconds: dict) ->
     t2 = markdown_table(
         ["Methods"] + columns, [[LABELS[m]] + [f"{result.table2[m][c]:.3f}" for c in columns] for m in methods]
     )
-    tables = (f"**Table I** F1max on simulated 00 (HDL-64, every {e.frame_step}th scan) with different p\n\n{t1}\n\n"
-              f"**Table II** F1max at p = 3 m\n\n{t2}\n")  # fmt: skip
-    (out / "tables.md").write_text(tables)
-    with open(out / "results.csv", "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(["table", "method", "setting", "p_m", "f1max"])
-        for m, row in result.table1.items():
-            writer.writerows([["I", m, "Seq 00", p, f"{v:.4f}"] for p, v in row.items()])
-        for m, row in result.table2.items():
-            writer.writerows([["II", m, c, 3.0, f"{v:.4f}"] for c, v in row.items()])
+    return (f"**Table I** F1max on simulated 00 (HDL-64, every {e.frame_step}th scan) with different p\n\n{t1}\n\n"
+            f"**Table II** F1max at p = 3 m\n\n{t2}\n")  # fmt: skip
 
+
+def gap_table(results: dict[str, EvaluationResult], training: str = "town", held_out: str = "heldout") -> str:
+    """Table II on the held-out family next to the training family: "held-out (training, held-out - training)"."""
+    train, test = results[training].table2, results[held_out].table2
+    columns = list(next(iter(test.values())))
+    rows = [[LABELS[m]] + [f"{test[m][c]:.3f} ({train[m][c]:.3f}, {test[m][c] - train[m][c]:+.3f})" for c in columns]
+            for m in test]  # fmt: skip
+    return (
+        "**Table II, held-out vs training family** F1max at p = 3 m: held-out (training, difference)\n\n"
+        + markdown_table(["Methods"] + columns, rows)
+        + "\n"
+    )
+
+
+def _plot_pr(result: EvaluationResult, path: Path, title: str) -> Path:
+    import matplotlib.pyplot as plt
+
+    columns = list(next(iter(result.table2.values())))
     fig, axes = plt.subplots(1, len(columns), figsize=(4 * len(columns), 4), squeeze=False)
     for ax, column in zip(axes[0], columns):
-        for m in methods:
+        for m in result.table2:
             curve = result.curves[(column, m)]
             ax.plot(curve.recall, curve.precision, label=f"{LABELS[m]} (F1max {curve.f1max:.2f})")
-        ax.set(title=f"{column}, p = 3 m", xlabel="recall", ylabel="precision", xlim=(0, 1), ylim=(0, 1.02))
+        ax.set(title=f"{title}: {column}, p = 3 m", xlabel="recall", ylabel="precision", xlim=(0, 1), ylim=(0, 1.02))
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
-    fig.savefig(out / "pr_curves.png", dpi=110)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
-    paths = {"tables": out / "tables.md", "csv": out / "results.csv", "pr": out / "pr_curves.png"}
-    fig4 = ""
-    if result.localization:
-        fig, ax = plt.subplots(figsize=(5.5, 4))
-        for m, (x, prob, share) in result.localization.items():
-            ax.plot(x, 100 * prob, label=f"{LABELS[m]} ({100 * share:.0f}% of queries localized)")
-        ax.set(xlabel="distance travelled (m)", ylabel="localization probability (%)", ylim=(0, 101),
-               title=f"Localizing in map 00 (s0) from s1, success within {e.localization_p:g} m")  # fmt: skip
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="lower right")
-        fig.tight_layout()
-        fig.savefig(out / "localization.png", dpi=110)
-        plt.close(fig)
-        paths["localization"] = out / "localization.png"
-        rows = [[LABELS[m], *(f"{100 * prob[np.searchsorted(x, d)]:.1f}%" for d in (0, 5, 10, 20))]
-                for m, (x, prob, _) in result.localization.items()]  # fmt: skip
-        fig4 = (
-            "**Fig. 4** localization probability after travelling x m\n\n"
-            + markdown_table(["Methods", "0 m", "5 m", "10 m", "20 m"], rows)
-            + "\n\n![localization](localization.png)\n"
-        )
-    scans = ", ".join(f"{k}: {v}" for k, v in result.scans.items())
+    return path
+
+
+def _localization_section(result: EvaluationResult, e, path: Path, title: str) -> str:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for m, (x, prob, share) in result.localization.items():
+        ax.plot(x, 100 * prob, label=f"{LABELS[m]} ({100 * share:.0f}% of queries localized)")
+    ax.set(xlabel="distance travelled (m)", ylabel="localization probability (%)", ylim=(0, 101),
+           title=f"{title}: map 00 (s0) from s1, success within {e.localization_p:g} m")  # fmt: skip
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    rows = [[LABELS[m], *(f"{100 * prob[np.searchsorted(x, d)]:.1f}%" for d in (0, 5, 10, 20))]
+            for m, (x, prob, _) in result.localization.items()]  # fmt: skip
+    return (
+        "**Fig. 4** localization probability after travelling x m\n\n"
+        + markdown_table(["Methods", "0 m", "5 m", "10 m", "20 m"], rows)
+        + f"\n\n![localization]({path.name})\n"
+    )
+
+
+def write_outputs(results: dict[str, EvaluationResult], config, out: Path, seconds: dict) -> dict[str, Path]:
+    """tables.md, results.csv, pr_curves_WORLD.png, localization_WORLD.png and report.md under ``out``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+    out.mkdir(parents=True, exist_ok=True)
+    e = config.eval
+    paths: dict[str, Path] = {}
+    tables, sections = [], []
+    for world, result in results.items():
+        heading = f"## {FAMILY_TITLES.get(world, world)}"
+        family_tables = _family_tables(result, e)
+        tables.append(f"{heading}\n\n{family_tables}")
+        paths[f"pr_{world}"] = _plot_pr(result, out / f"pr_curves_{world}.png", world)
+        fig4 = ""
+        if result.localization:
+            paths[f"localization_{world}"] = out / f"localization_{world}.png"
+            fig4 = _localization_section(result, e, paths[f"localization_{world}"], world)
+        scans = ", ".join(f"{k}: {v}" for k, v in result.scans.items())
+        sections.append(f"{heading}\n\nScans per setting: {scans}.\n\n{family_tables}\n"
+                        f"![precision-recall](pr_curves_{world}.png)\n\n{fig4}")  # fmt: skip
+    if "town" in results and "heldout" in results:
+        tables.append(gap_table(results))
+        sections.insert(0, gap_table(results))
+    (out / "tables.md").write_text("\n".join(tables))
+    paths["tables"] = out / "tables.md"
+    with open(out / "results.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["world", "table", "method", "setting", "p_m", "f1max"])
+        for world, result in results.items():
+            for m, row in result.table1.items():
+                writer.writerows([[world, "I", m, "Seq 00", p, f"{v:.4f}"] for p, v in row.items()])
+            for m, row in result.table2.items():
+                writer.writerows([[world, "II", m, c, 3.0, f"{v:.4f}"] for c, v in row.items()])
+    paths["csv"] = out / "results.csv"
     timing = ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items())
-    report = (f"# LocNet evaluation\n\n{(__doc__ or '').strip()}\n\nScans per setting: {scans}.\nTimings: {timing}.\n\n"
-              f"{tables}\n![precision-recall](pr_curves.png)\n\n{fig4}")  # fmt: skip
+    report = f"# LocNet evaluation\n\n{(__doc__ or '').strip()}\n\nTimings: {timing}.\n\n" + "\n".join(sections)
     (out / "report.md").write_text(report)
     paths["report"] = out / "report.md"
     return paths

@@ -35,7 +35,8 @@ def command(
     config_path: Path | None = ConfigOption,
     sets: list[str] | None = SetOption,
 ) -> None:
-    """F1max over exhaustive pair matching (Tables I, II), PR curves and localization probability (Fig. 4)."""
+    """F1max over exhaustive pair matching (Tables I, II), PR curves and localization probability (Fig. 4), on
+    the training and the held-out world family."""
     from locnet.evaluate import LABELS
     from slam.paper_evaluation import Evaluation, write_outputs
 
@@ -59,9 +60,10 @@ def command(
     seconds = {"total": time.perf_counter() - started}
     paths = write_outputs(result, config, out, seconds)
     save_config(config, out)
-    columns = list(next(iter(result.table2.values())))
-    table = Table("method", *columns, title="F1max at p = 3 m")
-    for method, row in result.table2.items():
-        table.add_row(LABELS[method], *(f"{row[c]:.3f}" for c in columns))
-    console.print(table)
+    for world, family in result.items():
+        columns = list(next(iter(family.table2.values())))
+        table = Table("method", *columns, title=f"F1max at p = 3 m, {world} world family")
+        for method, row in family.table2.items():
+            table.add_row(LABELS[method], *(f"{row[c]:.3f}" for c in columns))
+        console.print(table)
     console.print(f"report {paths['report']} ({seconds['total']:.0f} s)")
