@@ -1,16 +1,20 @@
-"""The mapping pipeline: a drive log in, a prior map out.
+"""Mapping: scans in, a prior map out.
 
-Per frame: odometry -> keyframe? -> fingerprint -> loop candidates -> verification -> iSAM2 update -> viz.
-At the end: batch optimization, then the prior map folder (``slam.map_io``). Fingerprints, candidate
-search, verification and graph updates only run at keyframes, so the per-frame cost is KISS-ICP's plus
-one voxelization of the scan (shared by the submaps and the odometry health check).
+``Mapper`` is the per-frame core and knows nothing of files or drive logs: ``step(frame) -> pose`` runs
+odometry -> keyframe? -> fingerprint -> loop candidates -> verification -> iSAM2 update; ``skip(reason)``
+records an input frame that could not be read; ``finish()`` runs the batch optimization and returns the result.
+Fingerprints, candidate search, verification and graph updates only run at keyframes, so the per-frame cost is
+KISS-ICP's plus one voxelization of the scan (shared by the submaps and the odometry health check).
+
+``MappingPipeline`` loops over a drive log, feeds the mapper, and writes the prior map folder (``slam.map_io``)
+and the visualization.
 """
 
 from __future__ import annotations
 
 import time
 from collections import defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import partial
@@ -29,7 +33,7 @@ from slam.odometry import Odometry
 from slam.odometry_health import OdometryHealth
 from slam.pose_graph import PoseGraph
 from slam.threads import frame_loop_threads
-from slam.types import DataError, Frame, Keyframe, LoopClosure, inv, transform_points
+from slam.types import DataError, Fingerprinter, Frame, Keyframe, LoopClosure, inv, transform_points
 from slam.verification import LoopVerifier, PreparedSubmap
 from slam.viz import Visualizer
 
@@ -47,6 +51,7 @@ class MappingResult:
     metrics: dict[str, float] = field(default_factory=dict)  # ATE / drift when the log has ground truth
     warnings: list[str] = field(default_factory=list)  # skipped frames, featureless stretches, dropped frames
     map_path: Path | None = None
+    stamps: np.ndarray | None = None  # (N,) one per input frame, NaN for a skipped one
 
     @property
     def loops_proposed(self) -> int:
@@ -61,29 +66,16 @@ class MappingResult:
         return self.frames / self.seconds if self.seconds > 0 else float("inf")
 
 
-class MappingPipeline:
-    def __init__(
-        self,
-        log: DriveLog,
-        config: PipelineConfig,
-        fingerprinter,
-        visualizer: Visualizer | None = None,
-        out: Path | None = None,
-        overwrite: bool = False,
-        creation: dict | None = None,
-        on_frame: Callable[[int], None] | None = None,
-    ):
-        """``out``: where the prior map goes (None: not saved); ``creation``: extra manifest info;
-        ``on_frame(index)``: called after each frame (progress bars)."""
-        self.log = log
+class Mapper:
+    """Odometry, keyframes, loop closures and the pose graph, one frame at a time.
+
+    After each ``step``, ``last_keyframe`` is the keyframe that frame started (None: none) and
+    ``last_closures`` the loop candidates verified on it. ``graph`` holds the current keyframe estimate.
+    """
+
+    def __init__(self, config: PipelineConfig, fingerprinter: Fingerprinter):
         self.config = config
         self.fingerprinter = fingerprinter
-        self.viz = visualizer or Visualizer()
-        self.out = out
-        self.overwrite = overwrite
-        self.creation = creation or {}
-        self.on_frame = on_frame or (lambda index: None)
-
         self.odometry = Odometry(config.odometry, config.data)
         self.health = OdometryHealth(config.odometry)
         self.selector = KeyframeSelector(config.keyframes)
@@ -99,78 +91,80 @@ class MappingPipeline:
         self.skipped: list[int] = []
         self.travelled = 0.0
         self.timings: dict[str, float] = defaultdict(float)
+        self.last_keyframe: Keyframe | None = None
+        self.last_closures: list[LoopClosure] = []
+        self._started = time.perf_counter()
+
+    @property
+    def frames(self) -> int:
+        """Input frames so far, skipped ones included: the next frame's index."""
+        return len(self.odometry_poses)
 
     @contextmanager
-    def _timed(self, stage: str):
+    def timed(self, stage: str) -> Iterator[None]:
+        """Adds the time spent inside to ``timings[stage]``."""
         started = time.perf_counter()
         yield
         self.timings[stage] += time.perf_counter() - started
 
-    def run(self) -> MappingResult:
-        # One scan per keyframe is a tiny network input: a second torch thread only adds OpenMP spin-waits,
-        # which on a busy 2-core machine turned ~2 ms inferences into ~150 ms ones (see slam.threads).
-        with frame_loop_threads():
-            return self._run()
+    def step(self, frame: Frame) -> np.ndarray:
+        """The frame's odometry pose (world_T_sensor; the first frame is at the identity)."""
+        index = self.frames
+        pose, scan = self._track(frame)
+        with self.timed("odometry health"):
+            self.health.check(index, frame.stamp, scan, pose)
+        self.last_keyframe, self.last_closures = None, []
+        if self.selector.is_keyframe(pose):
+            self.last_keyframe = self._new_keyframe(index, frame, pose)
+            self.last_closures = self._close_loops(self.last_keyframe)
+            with self.timed("graph"):
+                self.graph.update(loop_added=any(loop.accepted for loop in self.last_closures))
+        return pose
 
-    def _run(self) -> MappingResult:
-        started = time.perf_counter()
-        if self.log.gt_poses is not None:
-            self.viz.log_trajectory("slam/ground_truth", inv(self.log.gt_poses[0]) @ self.log.gt_poses)
-        for index, frame in iter_frames(self.log, self.config.data.on_bad_frame, on_skip=self._skip):
-            pose, scan = self._track(frame)
-            with self._timed("odometry health"):
-                self.health.check(index, frame.stamp, scan, pose)
-            if self.selector.is_keyframe(pose):
-                keyframe = self._new_keyframe(index, frame, pose)
-                closures = self._close_loops(keyframe)
-                with self._timed("graph"):
-                    self.graph.update(loop_added=any(loop.accepted for loop in closures))
-                self._log_keyframe(closures)
-            self._log_frame(index, frame, pose)
-            self.on_frame(index)
+    def skip(self, reason: str) -> None:
+        """An input frame that could not be read. It repeats the last pose, so that results keep one pose per
+        input frame."""
+        self.skipped.append(self.frames)
+        self.health.skipped(self.frames, reason)
+        self.odometry_poses.append(self.odometry_poses[-1] if self.odometry_poses else np.eye(4))
+        self.stamps.append(np.nan)
+        self.last_keyframe, self.last_closures = None, []
+
+    def finish(self) -> MappingResult:
+        """Batch optimization over the whole graph; the keyframes take their optimized poses."""
         if not self.keyframes:
-            raise DataError(f"{self.log.path}: no usable frame to map")
-        with self._timed("batch optimization"):
-            self._apply_optimized(self.graph.optimize())
-        odometry_poses, poses = self._frame_poses()
-        seconds = time.perf_counter() - started
-        result = MappingResult(
-            frames=len(self.log),
+            raise DataError("no usable frame to map")
+        with self.timed("batch optimization"):
+            for keyframe, pose in zip(self.keyframes, self.graph.optimize()):
+                keyframe.pose = pose
+        odometry = np.stack(self.odometry_poses)
+        keyframe_frames = np.array([kf.frame_index for kf in self.keyframes])
+        keyframe_poses = np.stack([kf.pose for kf in self.keyframes])
+        poses = frame_poses_from_keyframes(odometry, keyframe_frames, self.graph.odometry_poses, keyframe_poses)
+        return MappingResult(
+            frames=self.frames,
             keyframes=self.keyframes,
             loops=self.loops,
-            odometry_poses=odometry_poses,
+            odometry_poses=odometry,
             poses=poses,
             skipped_frames=self.skipped,
-            seconds=seconds,
+            seconds=time.perf_counter() - self._started,
             timings=dict(self.timings),
-            metrics=self._metrics(odometry_poses, poses),
             warnings=self.health.warnings(),
+            stamps=np.array(self.stamps),
         )
-        self.viz.log_trajectory("slam/optimized", poses)
-        if self.out is not None:
-            with self._timed("save map"):
-                result.map_path = self._save(result)
-            result.timings = dict(self.timings)
-        return result
 
     # --- steps -------------------------------------------------------------------------------------------
 
-    def _skip(self, index: int, error: DataError) -> None:
-        self.skipped.append(index)
-        self.health.skipped(index, str(error))
-        # Skipped frames repeat the last pose so that trajectory files keep one line per input frame.
-        self.odometry_poses.append(self.odometry_poses[-1] if self.odometry_poses else np.eye(4))
-        self.stamps.append(np.nan)
-
     def _track(self, frame: Frame) -> tuple[np.ndarray, np.ndarray]:
         """The frame's odometry pose and its deskewed scan voxelized at the submap voxel size."""
-        with self._timed("odometry"):
+        with self.timed("odometry"):
             pose = self.odometry.register_frame(frame)
         if self.odometry_poses:
             self.travelled += float(np.linalg.norm(pose[:3, 3] - self.odometry_poses[-1][:3, 3]))
         self.odometry_poses.append(pose)
         self.stamps.append(frame.stamp)
-        with self._timed("submaps"):
+        with self.timed("submaps"):
             # Voxelized once, uncropped: the submaps crop it, the health check uses all of it. At the default
             # voxel sizes KISS-ICP has voxelized it already, for its own map.
             voxel = self.config.keyframes.submap_voxel
@@ -182,17 +176,17 @@ class MappingPipeline:
         return pose, scan
 
     def _new_keyframe(self, index: int, frame: Frame, pose: np.ndarray) -> Keyframe:
-        with self._timed("submaps"):
+        with self.timed("submaps"):
             submap = self.selector.take_keyframe(pose)
             # Once per keyframe, into the map: verification and relocalization tracking would otherwise each
             # estimate them again (~30 ms of CPU per submap), tracking on nearly every frame.
             normals = self.verifier.normals(submap).astype(np.float16)  # as the map stores them: half the memory
-        with self._timed("fingerprints"):
+        with self.timed("fingerprints"):
             fingerprint = np.asarray(self.fingerprinter(frame), dtype=np.float32)
         keyframe = Keyframe(len(self.keyframes), index, frame.stamp, pose.copy(), fingerprint, submap, normals)
         self.keyframes.append(keyframe)
         self.keyframe_travel.append(self.travelled)
-        with self._timed("graph"):
+        with self.timed("graph"):
             self.graph.add_keyframe(pose)
         return keyframe
 
@@ -200,7 +194,7 @@ class MappingPipeline:
         """Verify up to ``max_verifications`` candidates nearest first; the first accepted one becomes a
         loop factor. Right after a loop, the next keyframes add little: searching resumes after
         ``min_loop_interval`` keyframes (verification is the costly stage)."""
-        with self._timed("loop search"):
+        with self.timed("loop search"):
             candidates = self.detector.add(keyframe.fingerprint, self.travelled)
         if keyframe.id - self.last_loop_keyframe < self.config.loops.min_loop_interval:
             return []
@@ -218,7 +212,7 @@ class MappingPipeline:
             # The graph's current estimate already holds earlier loops: only drift since then should remain.
             predicted = inv(self.graph.pose(match.id)) @ self.graph.pose(keyframe.id)
             travelled = self.travelled - self.keyframe_travel[match.id]
-            with self._timed("verification"):
+            with self.timed("verification"):
                 closure = self.verifier.verify(
                     candidate,
                     partial(prepared_submap, keyframe.id),
@@ -234,17 +228,59 @@ class MappingPipeline:
         self.loops.extend(closures)
         return closures
 
-    def _apply_optimized(self, poses: np.ndarray) -> None:
-        for keyframe, pose in zip(self.keyframes, poses):
-            keyframe.pose = pose
 
-    def _frame_poses(self) -> tuple[np.ndarray, np.ndarray]:
-        odometry = np.stack(self.odometry_poses)
-        keyframe_frames = np.array([kf.frame_index for kf in self.keyframes])
-        optimized = frame_poses_from_keyframes(
-            odometry, keyframe_frames, self.graph.odometry_poses, np.stack([kf.pose for kf in self.keyframes])
-        )
-        return odometry, optimized
+class MappingPipeline:
+    def __init__(
+        self,
+        log: DriveLog,
+        config: PipelineConfig,
+        fingerprinter: Fingerprinter,
+        visualizer: Visualizer | None = None,
+        out: Path | None = None,
+        overwrite: bool = False,
+        creation: dict | None = None,
+        on_frame: Callable[[int], None] | None = None,
+    ):
+        """``out``: where the prior map goes (None: not saved); ``creation``: extra manifest info;
+        ``on_frame(index)``: called after each frame (progress bars)."""
+        self.log = log
+        self.config = config
+        self.fingerprinter = fingerprinter
+        self.viz = visualizer or Visualizer()
+        self.out = out
+        self.overwrite = overwrite
+        self.creation = creation or {}
+        self.on_frame = on_frame or (lambda index: None)
+        self.mapper: Mapper | None = None  # the core of the current run
+
+    def run(self) -> MappingResult:
+        # One scan per keyframe is a tiny network input: a second torch thread only adds OpenMP spin-waits,
+        # which on a busy 2-core machine turned ~2 ms inferences into ~150 ms ones (see slam.threads).
+        with frame_loop_threads():
+            return self._run()
+
+    def _run(self) -> MappingResult:
+        mapper = self.mapper = Mapper(self.config, self.fingerprinter)
+        if self.log.gt_poses is not None:
+            self.viz.log_trajectory("slam/ground_truth", inv(self.log.gt_poses[0]) @ self.log.gt_poses)
+        skip = lambda index, error: mapper.skip(str(error))  # noqa: E731
+        for index, frame in iter_frames(self.log, self.config.data.on_bad_frame, on_skip=skip):
+            pose = mapper.step(frame)
+            if mapper.last_keyframe is not None:
+                self._log_keyframe(mapper.last_closures)
+            self._log_frame(index, frame, pose)
+            self.on_frame(index)
+        try:
+            result = mapper.finish()
+        except DataError as exc:
+            raise DataError(f"{self.log.path}: {exc}") from None
+        result.metrics = self._metrics(result.odometry_poses, result.poses)
+        self.viz.log_trajectory("slam/optimized", result.poses)
+        if self.out is not None:
+            with mapper.timed("save map"):
+                result.map_path = self._save(result)
+        result.timings = dict(mapper.timings)
+        return result
 
     def _metrics(self, odometry: np.ndarray, optimized: np.ndarray) -> dict[str, float]:
         gt = self.log.gt_poses
@@ -264,23 +300,23 @@ class MappingPipeline:
     def _save(self, result: MappingResult) -> Path:
         return save_prior_map(
             self.out,
-            keyframes=self.keyframes,
-            graph=self.graph,
+            keyframes=result.keyframes,
+            graph=self.mapper.graph,
             frame_poses=result.poses,
-            frame_stamps=np.array(self.stamps),
-            loops=self.loops,
+            frame_stamps=result.stamps,
+            loops=result.loops,
             config=self.config,
             fingerprint_method=self.fingerprinter.method,
             weights_sha256=self.fingerprinter.weights_sha256,
             map_cloud=build_map_cloud(
-                np.stack([kf.pose for kf in self.keyframes]),
-                [kf.submap for kf in self.keyframes],
+                np.stack([kf.pose for kf in result.keyframes]),
+                [kf.submap for kf in result.keyframes],
                 self.config.map.map_voxel,
             ),
             creation={
                 "input_path": str(self.log.path),
                 "input_format": self.log.format,
-                "skipped_frames": self.skipped,
+                "skipped_frames": result.skipped_frames,
                 "warnings": result.warnings,
                 "seconds": round(result.seconds, 3),
                 **self.creation,
@@ -291,21 +327,22 @@ class MappingPipeline:
     # --- visualization -----------------------------------------------------------------------------------
 
     def _log_frame(self, index: int, frame: Frame, pose: np.ndarray) -> None:
-        with self._timed("viz"):
+        with self.mapper.timed("viz"):
             self.viz.set_frame(index, frame.stamp)
             self.viz.log_pose("slam/lidar", pose)
             if index % self.config.viz.scan_every == 0:
                 self.viz.log_scan(transform_points(pose, frame.points), frame.ring)
 
     def _log_keyframe(self, closures: list[LoopClosure]) -> None:
-        with self._timed("viz"):
+        mapper = self.mapper
+        with mapper.timed("viz"):
             for closure in closures:
                 self.viz.log_scalar("loops/fingerprint_distance", closure.fingerprint_distance)
             # Whole trajectories are re-logged only now and then: their size grows with the run.
-            if not closures and len(self.keyframes) % self.config.viz.scan_every:
+            if not closures and len(mapper.keyframes) % self.config.viz.scan_every:
                 return
-            keyframe_poses = self.graph.poses()
-            self.viz.log_trajectory("slam/odometry", np.stack(self.odometry_poses))
+            keyframe_poses = mapper.graph.poses()
+            self.viz.log_trajectory("slam/odometry", np.stack(mapper.odometry_poses))
             self.viz.log_trajectory("slam/keyframes_optimized", keyframe_poses)
             self.viz.log_keyframes(keyframe_poses)
             if closures:

@@ -6,6 +6,7 @@ Poses are 4x4 float64 ``world_T_sensor`` arrays everywhere; metres and radians.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -39,6 +40,16 @@ class Frame:
         return Frame(
             self.points[mask], self.stamp, pick(self.intensity), pick(self.ring), pick(self.times), self.source
         )
+
+
+class Fingerprinter(Protocol):
+    """A global descriptor of one scan (``locnet.inference.load_fingerprinter`` makes them)."""
+
+    method: str
+    weights_sha256: str | None  # None: a method without weights
+    suggested_threshold: float | None  # a calibrated loop-candidate distance (None: none)
+
+    def __call__(self, frame: Frame) -> np.ndarray: ...
 
 
 @dataclass

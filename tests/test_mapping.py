@@ -1,5 +1,6 @@
 """End to end: a short simulated drive around a block, mapped into a prior map with loop closures."""
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from slam.datasets.registry import open_drive_log
 from slam.map_io import load_prior_map
 from slam.mapping import MappingPipeline
 from slam.odometry import Odometry, deskew_scan, scaled_motion
+from slam.relocalization import CONVERGED, TRACKING
 from slam.sim import simulate_drive
 from slam.types import inv, pose_error, transform_points
 
@@ -78,6 +80,28 @@ def test_map_has_every_file(mapped):
     assert len(prior.map_cloud) > 1000
     assert len(prior.loops) == result.loops_accepted
     assert np.isfinite(result.metrics["ate_m"])
+
+
+def python_api_example(folder: Path) -> str:
+    """The code of docs/python-api.md, reading its scans from ``folder``."""
+    text = (Path(__file__).resolve().parents[1] / "docs" / "python-api.md").read_text()
+    code = "\n".join(re.findall(r"```python\n(.*?)```", text, flags=re.S))
+    example_folder = 'Path("logs/town_s0/sequences/00")'
+    assert example_folder in code
+    return code.replace(example_folder, f"Path({str(folder)!r})")
+
+
+def test_the_python_api_example_maps_and_relocalizes_from_plain_scans(drive, capsys):
+    namespace: dict = {}
+    exec(compile(python_api_example(drive / "sequences" / "00"), "docs/python-api.md", "exec"), namespace)
+    result, states = namespace["result"], namespace["states"]
+    assert result.frames == len(states) == 30 and len(result.keyframes) > 5
+    assert "relocalized:" in capsys.readouterr().out
+    # The same scans, relocalized in their own map: found, then tracked where the map put them.
+    tracked = [i for i, state in enumerate(states) if state.status in (CONVERGED, TRACKING)]
+    assert len(tracked) > 10, [state.status for state in states]
+    errors = [pose_error(result.poses[i], states[i].pose)[0] for i in tracked]
+    assert max(errors) < 0.3, np.round(errors, 2)
 
 
 def test_cli_writes_a_map_and_refuses_foreign_folders(drive, tmp_path):

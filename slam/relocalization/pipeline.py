@@ -21,7 +21,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Protocol
 
 import numpy as np
 import open3d as o3d
@@ -37,17 +36,11 @@ from slam.relocalization.mcl import ParticleFilter
 from slam.relocalization.tracking import MapRegistration, PoseTracker, SubmapSource
 from slam.threads import frame_loop_threads
 from slam.trajectory_io import write_trajectory
-from slam.types import DataError, Frame, inv, pose_error, se2_to_se3, transform_points, yaw_of
+from slam.types import DataError, Fingerprinter, Frame, inv, pose_error, se2_to_se3, transform_points, yaw_of
 from slam.viz import Visualizer
 
 SEARCHING, CONVERGED, TRACKING, LOST = "searching", "converged", "tracking", "lost"
 STATUS_FIELDS = ["frame", "stamp", "status", "particle_spread", "fingerprint_distance", "x", "y", "yaw", "mode_weight"]
-
-
-class Fingerprinter(Protocol):
-    weights_sha256: str | None
-
-    def __call__(self, frame: Frame) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
