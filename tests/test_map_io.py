@@ -151,7 +151,7 @@ def test_load_refusals(tmp_path):
 def test_a_version_1_map_without_normals_still_loads_and_tracks(tmp_path):
     """Maps written before the submap normals were stored (format version 1) stay usable: they load without
     normals, and relocalization estimates them itself."""
-    from slam.relocalization.pipeline import submap_source
+    from slam.relocalization import submap_source
     from slam.relocalization.tracking import MapRegistration
 
     path = save_prior_map(tmp_path / "map", **make_map_inputs())

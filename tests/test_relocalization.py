@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from slam.config import RelocConfig
-from slam.relocalization.pipeline import CONVERGED, LOST, SEARCHING, TRACKING, Relocalizer
+from slam.relocalization import CONVERGED, LOST, SEARCHING, TRACKING, Relocalizer
 from slam.relocalization.tracking import MapRegistration, PoseTracker
 from slam.types import inv, pose_error, se2_to_se3, transform_points
 
@@ -217,7 +217,7 @@ def test_relocalization_end_to_end_with_kidnapping(tmp_path, town_map):
     """Localize session 1 (other lateral line, changed world) in the town map: drive, be kidnapped 60 m
     ahead (a jump in the log: odometry restarts), recover within the following 90 m."""
     from slam.config import PipelineConfig
-    from slam.relocalization.pipeline import RelocalizationPipeline
+    from slam.relocalization import RelocalizationPipeline
     from slam.sim.simulate import DriveSimulator
 
     route, origin, prior, fingerprinter = town_map
@@ -254,7 +254,7 @@ def test_relocalization_end_to_end_with_kidnapping(tmp_path, town_map):
 def test_a_drive_outside_the_map_cannot_localize(tmp_path, town_map):
     """A drive through another procedural town: no convergence, 'cannot localize', never a tracked pose."""
     from slam.config import PipelineConfig
-    from slam.relocalization.pipeline import RelocalizationPipeline
+    from slam.relocalization import RelocalizationPipeline
     from slam.sim.routes import load_route
     from slam.sim.simulate import DriveSimulator
 

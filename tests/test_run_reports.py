@@ -5,7 +5,7 @@ import re
 import numpy as np
 
 from slam.mapping import MappingResult
-from slam.relocalization.pipeline import RelocResult, summarize
+from slam.relocalization import RelocResult, summarize
 from slam.run_reports import reloc_rows, write_demo_report, write_mapping_report, write_reloc_report
 from slam.types import Keyframe, LoopClosure, se2_to_se3
 

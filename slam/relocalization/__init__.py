@@ -1,21 +1,18 @@
-"""Relocalization in a prior map: MCL with range-only LocNet observations, ICP refinement, tracking."""
+"""Relocalization in a prior map: MCL with range-only LocNet observations, ICP refinement, tracking.
+
+``relocalizer``: the per-frame state machine (``Relocalizer``, ``FrameState``, the statuses); ``results``: the
+per-frame results, their summary and the output folder; ``pipeline``: the loop over a drive log.
+"""
 
 from slam.relocalization.mcl import Estimate, ParticleFilter, low_variance_resample
-from slam.relocalization.pipeline import (
-    CONVERGED,
-    LOST,
-    SEARCHING,
-    TRACKING,
-    FrameState,
-    RelocalizationPipeline,
-    Relocalizer,
-    RelocResult,
-    ground_truth_in_map_frame,
-)
+from slam.relocalization.pipeline import RelocalizationPipeline, first_pose, submap_source
+from slam.relocalization.relocalizer import CONVERGED, LOST, SEARCHING, TRACKING, FrameState, Relocalizer
+from slam.relocalization.results import RelocResult, summarize, write_results
 from slam.relocalization.tracking import MapRegistration, PoseTracker, Registration
+from slam.sim.truth import ground_truth_in_map_frame
 
 __all__ = [
     "CONVERGED", "LOST", "SEARCHING", "TRACKING", "Estimate", "FrameState", "MapRegistration", "ParticleFilter",
-    "PoseTracker", "Registration", "RelocResult", "RelocalizationPipeline", "Relocalizer", "ground_truth_in_map_frame",
-    "low_variance_resample",
+    "PoseTracker", "Registration", "RelocResult", "RelocalizationPipeline", "Relocalizer", "first_pose",
+    "ground_truth_in_map_frame", "low_variance_resample", "submap_source", "summarize", "write_results",
 ]  # fmt: skip

@@ -1,0 +1,116 @@
+"""Simulator ground truth in a prior map's frame.
+
+A simulated log stores its poses relative to its own first frame (KITTI's convention) and the world pose of that
+frame, ``world_T_origin``, in ``sim.json`` at its root. A map's frame is the first frame its mapping run read.
+These functions bring a query log's truth, and the truth of the map's keyframes, into that frame.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from slam.datasets.base import DriveLog, FrameRange
+from slam.types import DataError, inv
+
+
+def read_sim_info(path: Path | str | None) -> dict | None:
+    """The ``sim.json`` of the simulated log at ``path`` (a log folder or the file itself); None: not simulated.
+
+    A KITTI-layout log may be opened at its root or at sequences/XX: the file is looked up to the root."""
+    if path is None:
+        return None
+    path = Path(path)
+    candidates = [path] if path.suffix == ".json" else [p / "sim.json" for p in (path, *path.parents[:3])]
+    found = next((c for c in candidates if c.is_file()), None)
+    if found is None:
+        return None
+    try:
+        return json.loads(found.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataError(f"{found}: corrupt simulation info ({exc})") from None
+
+
+def map_source_path(manifest: dict) -> Path | None:
+    """The drive log the map was built from, as recorded in the manifest's creation info."""
+    created = manifest.get("created", {})
+    source = created.get("input_path") or created.get("input") or created.get("log") or created.get("source")
+    return None if source is None else Path(source)
+
+
+def _map_T_world(manifest: dict, map_first_pose: np.ndarray | None) -> np.ndarray | None:
+    """The map frame from the world: the map's first input frame, placed by the source log's own GT.
+
+    A map built from ``--frames A:B`` starts at the source log's frame A, not at its origin; the mapping
+    pipeline's first pose (``map_first_pose``, identity when unknown) relates that frame to the map frame.
+    """
+    source = map_source_path(manifest)
+    mapped = read_sim_info(source)
+    if mapped is None or "world_T_origin" not in mapped:
+        return None
+    world_T_first = np.asarray(mapped["world_T_origin"], float)
+    selection = manifest.get("created", {}).get("frame_range")
+    if selection and FrameRange.parse(selection).start not in (None, 0):
+        from slam.datasets import open_drive_log  # the source log's GT places the map's first frame
+
+        try:
+            source_gt = open_drive_log(source).gt_poses
+        except (DataError, OSError):
+            return None
+        if source_gt is None:
+            return None
+        world_T_first = world_T_first @ source_gt[FrameRange.parse(selection).indices(len(source_gt))[0]]
+    first = np.eye(4) if map_first_pose is None else np.asarray(map_first_pose, float)
+    return first @ inv(world_T_first)
+
+
+def ground_truth_in_map_frame(
+    log: DriveLog, manifest: dict, map_first_pose: np.ndarray | None = None
+) -> np.ndarray | None:
+    """The query log's GT (N,4,4) expressed in the map's frame, or None when it cannot be known.
+
+    ``manifest``: the map's; ``map_first_pose``: the map's pose of its first input frame (identity when None).
+    map_T_query = map_T_world @ world_T_origin_query @ query GT.
+    """
+    if log.gt_poses is None:
+        return None
+    query = read_sim_info(log.path)
+    map_T_world = _map_T_world(manifest, map_first_pose)
+    if query is None or map_T_world is None or "world_T_origin" not in query:
+        return None
+    return map_T_world @ np.asarray(query["world_T_origin"], float) @ np.asarray(log.gt_poses, float)
+
+
+def keyframe_ground_truth(prior_map, map_first_pose: np.ndarray | None) -> np.ndarray | None:
+    """The true poses (K,4,4) of the map's keyframes in the map frame (None: unknown, e.g. not simulated);
+    ``map_first_pose`` as for ``ground_truth_in_map_frame``."""
+    from slam.datasets import open_drive_log
+
+    source = map_source_path(prior_map.manifest)
+    map_T_world = _map_T_world(prior_map.manifest, map_first_pose)
+    if source is None or map_T_world is None:
+        return None
+    try:
+        source_log = open_drive_log(source)
+    except (DataError, OSError):
+        return None
+    if source_log.gt_poses is None:
+        return None
+    selection = FrameRange.parse(prior_map.manifest.get("created", {}).get("frame_range"))
+    frames = selection.indices(len(source_log.gt_poses))[np.asarray(prior_map.keyframe_frames, int)]
+    world_T_origin = np.asarray(read_sim_info(source)["world_T_origin"], float)
+    return map_T_world @ world_T_origin @ source_log.gt_poses[frames]
+
+
+def map_consistent_ground_truth(gt: np.ndarray, keyframe_poses: np.ndarray, keyframe_gt: np.ndarray) -> np.ndarray:
+    """GT re-expressed through the nearest map keyframe: map_pose_k @ inv(true_pose_k) @ gt.
+
+    A SLAM map carries its own drift (decimetres to metres over kilometres), so the pose a perfect localizer
+    finds in it differs from the global GT by the map's local error. Relative to the nearest keyframe the
+    truth is exact; this is the reference for tracking accuracy in a drifted map.
+    """
+    _, nearest = cKDTree(keyframe_gt[:, :3, 3]).query(gt[:, :3, 3])
+    return keyframe_poses[nearest] @ inv(keyframe_gt[nearest]) @ gt
