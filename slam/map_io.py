@@ -26,10 +26,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
-import os
-import shutil
 import socket
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -40,6 +37,7 @@ import numpy as np
 import open3d as o3d
 
 from slam import __version__
+from slam.atomic import atomic_folder
 from slam.config import PipelineConfig, save_config
 from slam.trajectory_io import read_kitti_poses, write_trajectory
 from slam.types import DataError, Keyframe, LoopClosure, inv, transform_points, yaw_of
@@ -242,8 +240,7 @@ def save_prior_map(
     if map_cloud is None:
         map_cloud = build_map_cloud(poses, [kf.submap for kf in keyframes], config.map.map_voxel)
 
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.partial-", dir=path.parent))
-    try:
+    with atomic_folder(path) as tmp:
         frames = np.array([kf.frame_index for kf in keyframes], dtype=np.int64)
         np.savez(
             tmp / "keyframes.npz",
@@ -303,26 +300,7 @@ def save_prior_map(
         }
         # The manifest goes last: a folder without it is never taken for a map.
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, default=str))
-        _swap_into_place(tmp, path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return path
-
-
-def _swap_into_place(tmp: Path, path: Path) -> None:
-    if not path.exists():
-        os.replace(tmp, path)
-        return
-    old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
-    os.replace(path, old / "map")  # a rename within one folder: the old map stays whole until removed
-    try:
-        os.replace(tmp, path)
-    except BaseException:
-        os.replace(old / "map", path)
-        raise
-    finally:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def read_manifest(path: Path | str) -> dict:

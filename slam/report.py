@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from slam.atomic import atomic_file
+
 DPI = 150
 
 Loop = tuple[np.ndarray, np.ndarray, bool]
@@ -207,7 +209,8 @@ def write_report(folder: Path, title: str, blocks: Sequence[str | Path | list[di
         else:
             raise TypeError(f"report block must be str, Path or list of dicts, got {type(block).__name__}")
     out = folder / "report.md"
-    _replace_atomically(out, lambda tmp: tmp.write_text("\n\n".join(parts) + "\n"))
+    with atomic_file(out) as tmp:
+        tmp.write_text("\n\n".join(parts) + "\n")
     return out
 
 
@@ -240,14 +243,6 @@ def _save(fig: Figure, path: Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    _replace_atomically(path, lambda tmp: fig.savefig(tmp, dpi=DPI, format=path.suffix.lstrip(".") or "png"))
+    with atomic_file(path) as tmp:
+        fig.savefig(tmp, dpi=DPI, format=path.suffix.lstrip(".") or "png")
     return path
-
-
-def _replace_atomically(path: Path, write) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from slam.atomic import atomic_file
 from slam.types import DataError
 
 TrajectoryFormat = Literal["kitti", "tum"]
@@ -57,15 +56,8 @@ def write_trajectory(
         table = np.column_stack([np.asarray(stamps, dtype=np.float64), poses[:, :3, 3], quat])
     else:
         raise ValueError(f"unknown trajectory format {format!r}; expected kitti or tum")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as handle:
-            np.savetxt(handle, table, fmt="%.9g" if format == "kitti" else "%.9f")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_file(path) as tmp:
+        np.savetxt(tmp, table, fmt="%.9g" if format == "kitti" else "%.9f")
     return path
 
 

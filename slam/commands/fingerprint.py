@@ -10,6 +10,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
+from slam.atomic import atomic_file
 from slam.commands.common import ConfigOption, FramesOption, SetOption, console, fail, make_config, run_guarded
 from slam.config import save_config
 
@@ -54,10 +55,8 @@ def command(
             rows[row] = run_guarded(lambda: fingerprinter(log[int(index)]))
             bar.advance(task)
     elapsed = time.perf_counter() - started
-    out.parent.mkdir(parents=True, exist_ok=True)
-    partial = out.with_name(out.stem + ".partial.npy")
-    np.save(partial, rows)
-    partial.replace(out)
+    with atomic_file(out) as tmp, open(tmp, "wb") as handle:
+        np.save(handle, rows)
     save_config(config, out.parent)
     table = Table("method", "scans", "dim", "ms / scan", "weights sha256", title=f"fingerprints -> {out}")
     table.add_row(method, str(len(rows)), str(fingerprinter.dim), f"{1e3 * elapsed / len(rows):.1f}",

@@ -8,14 +8,12 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from slam.atomic import atomic_folder
 from slam.config import PipelineConfig, save_config
 from slam.metrics import tracking_errors
 from slam.relocalization.relocalizer import CONVERGED, LOST, TRACKING
@@ -86,11 +84,8 @@ def summarize(result: RelocResult, max_fingerprint_distance: float) -> dict:
 
 
 def write_results(out: Path | str, result: RelocResult, config: PipelineConfig, log_path: Path, map_path: Path) -> None:
-    """Everything goes to a temporary folder renamed into place: a failed run loses nothing."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
-    try:
+    """The output folder, written atomically (``slam.atomic``): a failed run loses nothing."""
+    with atomic_folder(out) as tmp:
         write_trajectory(tmp / "poses_kitti.txt", result.poses, format="kitti")
         write_trajectory(tmp / "poses_tum.txt", result.poses, result.stamps, format="tum")
         with open(tmp / "status.csv", "w", newline="") as handle:
@@ -105,9 +100,3 @@ def write_results(out: Path | str, result: RelocResult, config: PipelineConfig, 
         summary = {"log": str(log_path), "map": str(map_path), **result.summary}
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
         save_config(config, tmp)
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise

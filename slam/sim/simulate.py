@@ -22,8 +22,6 @@ for the world changes.
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 import time
 from pathlib import Path
 
@@ -33,6 +31,7 @@ from rich.progress import track
 from scipy.spatial.transform import Rotation
 
 from slam import __version__
+from slam.atomic import atomic_folder
 from slam.datasets.base import FrameRange
 from slam.datasets.kitti import read_calib_tr
 from slam.sim.routes import Route, load_route, shared_data_dir
@@ -176,7 +175,8 @@ def simulate_drive(
 ) -> Path:
     """Simulate ``route`` with ``sensor`` and write a KITTI sequence to ``out`` (atomically); returns ``out``.
 
-    Writes into ``OUT.tmp-*`` next to ``out`` and renames at the end: a failure leaves nothing behind.
+    Written into a hidden folder beside ``out``, renamed into place at the end (``slam.atomic``): a failure leaves
+    nothing behind, and an existing log at ``out`` (``overwrite``) stays whole until the new one is complete.
     ``progress`` shows a progress bar (the CLI draws its own through ``on_scan``).
 
     ``on_scan(i, frame, world_T_lidar)`` is called after each scan is written (progress, visualization).
@@ -195,9 +195,7 @@ def simulate_drive(
         raise ValueError(f"route {route} ({len(loaded)} poses): {exc}") from None
     simulator = DriveSimulator(loaded.poses, profile, session, seed, loaded.stamps, lateral_offset, repeat)
     Tr = kitti_tr()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f"{out.name}.tmp-", dir=out.parent))
-    try:
+    with atomic_folder(out) as tmp:
         sequence = tmp / "sequences" / "00"
         (sequence / "velodyne").mkdir(parents=True)
         (sequence / "fields").mkdir()
@@ -252,12 +250,6 @@ def simulate_drive(
             "seconds": elapsed,
         }  # fmt: skip
         (tmp / "sim.json").write_text(json.dumps(meta, indent=1))
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
 
 
