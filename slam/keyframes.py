@@ -11,30 +11,10 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
-import open3d as o3d
-from kiss_icp.voxelization import voxel_down_sample
 
 from slam.config import KeyframeConfig
+from slam.geometry import voxel_centroids
 from slam.types import inv, pose_error, transform_points
-
-
-def cloud_with_normals(
-    points: np.ndarray, normal_radius: float, normals: np.ndarray | None = None
-) -> o3d.geometry.PointCloud:
-    """An Open3D cloud of ``points`` with the given unit normals (a submap's, kept with its keyframe), or with
-    normals estimated from at most 20 neighbours within ``normal_radius`` when None."""
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-    if normals is None:
-        cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=normal_radius, max_nn=20))
-    else:
-        cloud.normals = o3d.utility.Vector3dVector(np.asarray(normals, dtype=np.float64))
-    return cloud
-
-
-def voxelize(points: np.ndarray, voxel: float) -> np.ndarray:
-    """One point per voxel, the first, as KISS-ICP keeps its map: ~5x faster than Open3D's voxel grid, which
-    averages each voxel. For one scan per frame; a keyframe's submap averages (``take_keyframe``)."""
-    return voxel_down_sample(np.asarray(points, dtype=np.float64), voxel)
 
 
 class KeyframeSelector:
@@ -64,5 +44,4 @@ class KeyframeSelector:
         parts = [transform_points(keyframe_T_world @ scan_pose, points) for scan_pose, points in self._recent]
         # Voxel centroids here: five scans' points of a surface average out their range noise (simulated
         # kitti06: ATE 0.069 m, against 0.075 m with KISS-ICP's first point per voxel).
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.concatenate(parts).astype(np.float64)))
-        return np.asarray(cloud.voxel_down_sample(self.config.submap_voxel).points, dtype=np.float32)
+        return np.asarray(voxel_centroids(np.concatenate(parts), self.config.submap_voxel).points, dtype=np.float32)

@@ -39,6 +39,7 @@ import open3d as o3d
 from slam import __version__
 from slam.atomic import atomic_folder
 from slam.config import PipelineConfig, save_config
+from slam.geometry import point_cloud, voxel_centroids
 from slam.trajectory_io import read_kitti_poses, write_trajectory
 from slam.types import DataError, Keyframe, LoopClosure, inv, transform_points, yaw_of
 
@@ -106,7 +107,7 @@ class PriorMap:
 
 
 def build_map_cloud(poses: np.ndarray, submaps: Sequence[np.ndarray], voxel: float) -> np.ndarray:
-    """Submaps placed at their (optimized) poses, merged and voxelized with open3d."""
+    """Submaps placed at their (optimized) poses, merged and voxelized (voxel centroids)."""
     cloud, pending, pending_points = o3d.geometry.PointCloud(), [], 0
     for pose, submap in zip(poses, submaps):
         pending.append(transform_points(pose, np.asarray(submap, float)))
@@ -126,7 +127,7 @@ _MIN_MERGE_POINTS = 1_000_000
 def _merge(cloud: o3d.geometry.PointCloud, parts: list[np.ndarray], voxel: float) -> o3d.geometry.PointCloud:
     if not parts:
         return cloud
-    return (cloud + o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.vstack(parts)))).voxel_down_sample(voxel)
+    return voxel_centroids(cloud + point_cloud(np.vstack(parts)), voxel)
 
 
 def frame_poses_from_keyframes(
@@ -258,7 +259,7 @@ def save_prior_map(
             np.save(
                 tmp / "submaps" / "normals.npy", np.concatenate([kf.normals for kf in keyframes]).astype(np.float16)
             )
-        ply = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(map_cloud, dtype=np.float64)))
+        ply = point_cloud(map_cloud)
         if not o3d.io.write_point_cloud(str(tmp / "map.ply"), ply):
             raise MapError(f"{tmp / 'map.ply'}: open3d could not write the map cloud")
         graph.save_g2o(tmp / "graph.g2o")

@@ -25,7 +25,8 @@ import numpy as np
 from slam.config import PipelineConfig
 from slam.datasets.base import DriveLog
 from slam.datasets.scans import iter_frames
-from slam.keyframes import KeyframeSelector, voxelize
+from slam.geometry import first_point_per_voxel
+from slam.keyframes import KeyframeSelector
 from slam.loop_closure import LoopDetector
 from slam.map_io import build_map_cloud, frame_poses_from_keyframes, save_prior_map
 from slam.metrics import absolute_trajectory_error, kitti_drift
@@ -171,7 +172,7 @@ class Mapper:
             if np.isclose(voxel, self.odometry.downsample_voxel):
                 scan = self.odometry.last_scan_downsampled
             else:
-                scan = voxelize(self.odometry.last_scan, voxel)
+                scan = first_point_per_voxel(self.odometry.last_scan, voxel)
             self.selector.add_scan(pose, scan)
         return pose, scan
 

@@ -18,6 +18,7 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from slam.config import OdometryConfig
+from slam.geometry import estimate_normals, voxel_centroids
 from slam.types import inv, transform_points
 
 _MIN_INTERVALS = 3  # frame intervals seen before the median period is trusted
@@ -29,7 +30,7 @@ def horizontal_constraint(cloud: o3d.geometry.PointCloud) -> float:
     outer product of the normals' horizontal parts. ~0.3 in a street with buildings, ~0.001 on bare ground."""
     if len(cloud.points) < 10:
         return 0.0
-    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(10))
+    estimate_normals(cloud, None, 10)
     horizontal = np.asarray(cloud.normals)[:, :2]
     return float(np.linalg.eigvalsh(horizontal.T @ horizontal / len(horizontal))[0])
 
@@ -94,7 +95,7 @@ class OdometryHealth:
                         )
                     )
                 self.intervals.append(interval)
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(scan)).voxel_down_sample(self.voxel)
+        cloud = voxel_centroids(scan, self.voxel)
         unmatched = self.continuity.unmatched(np.asarray(cloud.points), pose)
         if unmatched > self.config.max_unmatched_fraction:
             self.unmatched.append((index, unmatched))

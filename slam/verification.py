@@ -42,7 +42,7 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from slam.config import VerificationConfig
-from slam.keyframes import cloud_with_normals
+from slam.geometry import cloud_with_normals, point_cloud, voxel_centroids
 from slam.types import LoopCandidate, LoopClosure, inv, pose_error, se2_to_se3, transform_points
 
 reg = o3d.pipelines.registration
@@ -80,12 +80,12 @@ class LoopVerifier:
         structure = self.structure(points)
         # The wide first passes need few points, as source and as target (Open3D builds the target's kd-tree
         # on every ICP call); normals of its own, since averaging unoriented normals in a voxel can cancel them.
-        coarse = cloud_with_normals(np.asarray(cloud.voxel_down_sample(c.coarse_radius / 2).points), c.coarse_radius)
+        coarse = cloud_with_normals(np.asarray(voxel_centroids(cloud, c.coarse_radius / 2).points), c.coarse_radius)
         return PreparedSubmap(
             cloud=cloud,
             coarse=coarse,
             structure=structure,
-            structure_cloud=o3d.geometry.PointCloud(o3d.utility.Vector3dVector(structure)),
+            structure_cloud=point_cloud(structure),
             structure_tree=cKDTree(structure),
         )
 
@@ -110,7 +110,7 @@ class LoopVerifier:
     def structure(self, points: np.ndarray) -> np.ndarray:
         """The submap without its ground plane: ground overlaps at any yaw and any offset along the road,
         so it would inflate both the yaw score and the fitness of a wrong alignment."""
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+        cloud = point_cloud(points)
         o3d.utility.random.seed(0)  # RANSAC: the same submaps must give the same verdict
         plane, inliers = cloud.segment_plane(self.config.ground_threshold, 3, 100)
         if abs(plane[2]) < 0.9:  # no roughly horizontal dominant plane: nothing to remove

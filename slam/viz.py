@@ -175,10 +175,9 @@ class RerunVisualizer(Visualizer):
         self.stream.log("world/scan", self._rr.Points3D(points, colors=colors, radii=self._rr.Radius.ui_points(1.5)))
 
     def log_map_cloud(self, points: np.ndarray) -> None:
-        import open3d as o3d
+        from slam.geometry import voxel_centroids  # open3d: only when drawing
 
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-        points = np.asarray(cloud.voxel_down_sample(self.config.map_voxel).points)
+        points = np.asarray(voxel_centroids(points, self.config.map_voxel).points)
         points = points[_stride(len(points), self.config.max_map_points)]
         colors = _colormap(_normalize_robust(points[:, 2]), name="viridis")
         self.stream.log(

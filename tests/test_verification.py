@@ -7,7 +7,7 @@ import pytest
 
 from slam.config import KeyframeConfig, VerificationConfig
 from slam.datasets.scans import read_bin
-from slam.keyframes import voxelize
+from slam.geometry import first_point_per_voxel
 from slam.types import LoopCandidate, inv, pose_error, se2_to_se3, transform_points
 from slam.verification import LoopVerifier
 
@@ -24,7 +24,7 @@ def submap(index: int) -> np.ndarray:
         pytest.skip(f"shared KITTI scans not found at {SCANS} (see ../shared/data/README.md)")
     points = read_bin(path)[:, :3].astype(np.float64)
     config = KeyframeConfig()
-    return voxelize(points[np.linalg.norm(points, axis=1) <= config.submap_max_range], config.submap_voxel)
+    return first_point_per_voxel(points[np.linalg.norm(points, axis=1) <= config.submap_max_range], config.submap_voxel)
 
 
 @pytest.fixture(scope="module")

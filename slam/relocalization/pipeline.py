@@ -11,11 +11,11 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import open3d as o3d
 
 from slam.config import PipelineConfig
 from slam.datasets.base import DriveLog
 from slam.datasets.scans import iter_frames
+from slam.geometry import voxel_centroids
 from slam.odometry import Odometry
 from slam.odometry_health import ScanContinuity
 from slam.relocalization.relocalizer import LOST, SEARCHING, FrameState, Relocalizer
@@ -149,8 +149,7 @@ class RelocalizationPipeline:
     def _continuity_points(self, odometry: Odometry) -> np.ndarray:
         """The scan the jump check compares, as the mapping pipeline's odometry health check takes it: KISS-ICP's
         downsampled scan (already made), voxelized at the odometry voxel size."""
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(odometry.last_scan_downsampled))
-        return np.asarray(cloud.voxel_down_sample(self.config.odometry.voxel_size).points)
+        return np.asarray(voxel_centroids(odometry.last_scan_downsampled, self.config.odometry.voxel_size).points)
 
     def _log_frame(self, i: int, frame: Frame, state: FrameState, relocalizer: Relocalizer, gt: np.ndarray | None):
         viz = self.visualizer

@@ -15,7 +15,7 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from slam.config import RelocConfig
-from slam.keyframes import cloud_with_normals
+from slam.geometry import cloud_with_normals, estimate_normals, voxel_centroids
 from slam.types import inv, pose_error, transform_points
 
 # Points whose normal is this far from vertical are structure (walls, poles, trunks): the ground matches at
@@ -34,12 +34,6 @@ class Registration:
     pose: np.ndarray  # world_T_sensor after ICP
     fitness: float  # share of scan points with a map point within the correspondence distance
     rmse: float  # inlier RMSE, metres
-
-
-def voxelized_scan(points: np.ndarray, voxel: float) -> o3d.geometry.PointCloud:
-    """A scan as ICP against the map takes it: Open3D's voxel centroids."""
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-    return cloud.voxel_down_sample(voxel)
 
 
 class MapRegistration:
@@ -86,7 +80,7 @@ class MapRegistration:
             union = o3d.geometry.PointCloud()
             for i in key:
                 union += self._placed_submap(i)
-            target = union.voxel_down_sample(self.config.icp_voxel)
+            target = voxel_centroids(union, self.config.icp_voxel)
             target.normalize_normals()  # voxelizing averages the normals of a voxel
             self._submaps = {i: self._submaps[i] for i in key}  # keep only the submaps in use
             self._target = (key, target)
@@ -100,7 +94,8 @@ class MapRegistration:
         return self._submaps[i]
 
     def prepare_scan(self, points: np.ndarray) -> o3d.geometry.PointCloud:
-        return voxelized_scan(points, self.config.icp_voxel)
+        """A scan as ICP against the map takes it: its voxel centroids."""
+        return voxel_centroids(points, self.config.icp_voxel)
 
     def register(
         self, scan: o3d.geometry.PointCloud, initial: np.ndarray, distances: tuple[float, ...], max_iteration: int = 30
@@ -148,7 +143,7 @@ class MapRegistration:
         """
         c = self.config
         scan = self.prepare_scan(points)
-        scan.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * c.icp_voxel, max_nn=20))
+        estimate_normals(scan, 3.0 * c.icp_voxel, 20)
         structure = scan.select_by_index(
             np.flatnonzero(np.abs(np.asarray(scan.normals)[:, 2]) < _STRUCTURE_MAX_NORMAL_Z)
         )
@@ -227,7 +222,7 @@ class PoseTracker:
         where the scene is degenerate for scan-to-scan matching, while the map still pins the pose)."""
         # Coarser than relocalization's scan: odometry predicts the pose closely, and on simulated KITTI
         # routes the share of frames tracked within 0.1 m / 0.2 deg stayed the same at a third of the ICP cost.
-        scan = voxelized_scan(points, self.config.track_voxel)
+        scan = voxel_centroids(points, self.config.track_voxel)
         for delta in (odometry_delta, self.motion):
             predicted = self.pose @ delta
             result = self.registration.register(scan, predicted, (self.config.icp_max_correspondence,))
