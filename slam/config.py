@@ -89,6 +89,11 @@ class LoopConfig(_Section):
 
 
 class VerificationConfig(_Section):
+    background: bool = Field(
+        False,
+        description="verify loop candidates on a worker thread while odometry goes on; a loop enters the graph when "
+        "its verdict arrives (false: on the frame loop, at the keyframe; the map does not depend on timing)",
+    )
     yaw_steps: int = Field(36, description="coarse yaw search steps before ICP (LocNet is rotation invariant)")
     yaw_hypotheses: int = Field(2, description="best coarse yaws refined by ICP")
     coarse_samples: int = Field(2000, description="query points scored per coarse yaw")

@@ -3,8 +3,11 @@
 ``Mapper`` is the per-frame core and knows nothing of files or drive logs: ``step(frame) -> pose`` runs
 odometry -> keyframe? -> fingerprint -> loop candidates -> verification -> iSAM2 update; ``skip(reason)``
 records an input frame that could not be read; ``finish()`` runs the batch optimization and returns the result.
-Fingerprints, candidate search, verification and graph updates only run at keyframes, so the per-frame cost is
-KISS-ICP's plus one voxelization of the scan (shared by the submaps and the odometry health check).
+Fingerprints, candidate search and verification only run at keyframes, so the per-frame cost is KISS-ICP's plus
+one voxelization of the scan (shared by the submaps and the odometry health check). With
+``verification.background`` the candidates are verified by a worker thread while the frame loop goes on
+(``slam.loop_closure.LoopCloser``); a loop factor enters the graph at the frame its verdict arrives, and only
+``finish()`` waits for the verdicts still out.
 
 ``MappingPipeline`` loops over a drive log, feeds the mapper, and writes the prior map folder (``slam.map_io``)
 and the visualization.
@@ -17,7 +20,6 @@ from collections import defaultdict
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +29,7 @@ from slam.datasets.base import DriveLog
 from slam.datasets.scans import iter_frames
 from slam.geometry import first_point_per_voxel
 from slam.keyframes import KeyframeSelector
-from slam.loop_closure import LoopDetector
+from slam.loop_closure import LoopCloser, LoopDetector, LoopJob, LoopVerdict
 from slam.map_io import build_map_cloud, frame_poses_from_keyframes, save_prior_map
 from slam.metrics import absolute_trajectory_error, kitti_drift
 from slam.odometry import Odometry
@@ -35,7 +37,7 @@ from slam.odometry_health import OdometryHealth
 from slam.pose_graph import PoseGraph
 from slam.threads import frame_loop_threads
 from slam.types import DataError, Fingerprinter, Frame, Keyframe, LoopClosure, inv, transform_points
-from slam.verification import LoopVerifier, PreparedSubmap
+from slam.verification import LoopVerifier
 from slam.viz import Visualizer
 
 
@@ -71,7 +73,8 @@ class Mapper:
     """Odometry, keyframes, loop closures and the pose graph, one frame at a time.
 
     After each ``step``, ``last_keyframe`` is the keyframe that frame started (None: none) and
-    ``last_closures`` the loop candidates verified on it. ``graph`` holds the current keyframe estimate.
+    ``last_closures`` the verified loop candidates whose verdicts arrived in it (each closure's
+    ``extra["verdict_frame"]`` is that frame's index). ``graph`` holds the current keyframe estimate.
     """
 
     def __init__(self, config: PipelineConfig, fingerprinter: Fingerprinter):
@@ -83,9 +86,9 @@ class Mapper:
         self.detector = LoopDetector(config.loops, fingerprinter.suggested_threshold)
         self.verifier = LoopVerifier(config.verification)
         self.graph = PoseGraph(config.graph)
+        self.loop_closer = LoopCloser(self.verifier, config.loops, config.verification.background)
         self.keyframes: list[Keyframe] = []
         self.keyframe_travel: list[float] = []
-        self.last_loop_keyframe = -(10**9)
         self.loops: list[LoopClosure] = []
         self.odometry_poses: list[np.ndarray] = []
         self.stamps: list[float] = []  # NaN for skipped frames
@@ -114,10 +117,12 @@ class Mapper:
         pose, scan = self._track(frame)
         with self.timed("odometry health"):
             self.health.check(index, frame.stamp, scan, pose)
-        self.last_keyframe, self.last_closures = None, []
+        self.last_keyframe = None
         if self.selector.is_keyframe(pose):
             self.last_keyframe = self._new_keyframe(index, frame, pose)
-            self.last_closures = self._close_loops(self.last_keyframe)
+            self._propose_loops(self.last_keyframe)
+        self.last_closures = self._add_verdicts(self.loop_closer.verdicts(), index)
+        if self.last_keyframe is not None or self.last_closures:
             with self.timed("graph"):
                 self.graph.update(loop_added=any(loop.accepted for loop in self.last_closures))
         return pose
@@ -132,9 +137,14 @@ class Mapper:
         self.last_keyframe, self.last_closures = None, []
 
     def finish(self) -> MappingResult:
-        """Batch optimization over the whole graph; the keyframes take their optimized poses."""
+        """The verdicts still out, then a batch optimization over the whole graph; the keyframes take their
+        optimized poses."""
+        with self.timed("verification wait"):
+            verdicts = self.loop_closer.verdicts(wait=True)
+        self.close()
         if not self.keyframes:
             raise DataError("no usable frame to map")
+        self._add_verdicts(verdicts, self.frames - 1)
         with self.timed("batch optimization"):
             for keyframe, pose in zip(self.keyframes, self.graph.optimize()):
                 keyframe.pose = pose
@@ -154,6 +164,10 @@ class Mapper:
             warnings=self.health.warnings(),
             stamps=np.array(self.stamps),
         )
+
+    def close(self) -> None:
+        """Stop the verification worker (``finish`` does; for a run abandoned before it)."""
+        self.loop_closer.close()
 
     # --- steps -------------------------------------------------------------------------------------------
 
@@ -191,41 +205,30 @@ class Mapper:
             self.graph.add_keyframe(pose)
         return keyframe
 
-    def _close_loops(self, keyframe: Keyframe) -> list[LoopClosure]:
-        """Verify up to ``max_verifications`` candidates nearest first; the first accepted one becomes a
-        loop factor. Right after a loop, the next keyframes add little: searching resumes after
-        ``min_loop_interval`` keyframes (verification is the costly stage)."""
+    def _propose_loops(self, keyframe: Keyframe) -> None:
+        """Hand the keyframe's nearest ``max_verifications`` candidates to the loop closer."""
         with self.timed("loop search"):
             candidates = self.detector.add(keyframe.fingerprint, self.travelled)
-        if keyframe.id - self.last_loop_keyframe < self.config.loops.min_loop_interval:
-            return []
-        closures = []
-        prepared: dict[int, PreparedSubmap] = {}  # the query's normals etc. serve all of its candidates
-
-        def prepared_submap(keyframe_id: int) -> PreparedSubmap:  # verify calls it only past the odometry gate
-            if keyframe_id not in prepared:
-                owner = self.keyframes[keyframe_id]
-                prepared[keyframe_id] = self.verifier.prepare(owner.submap, owner.normals)
-            return prepared[keyframe_id]
-
+        if not candidates:
+            return
+        job = []
         for candidate in candidates[: self.config.loops.max_verifications]:
             match = self.keyframes[candidate.match]
             # The graph's current estimate already holds earlier loops: only drift since then should remain.
             predicted = inv(self.graph.pose(match.id)) @ self.graph.pose(keyframe.id)
-            travelled = self.travelled - self.keyframe_travel[match.id]
-            with self.timed("verification"):
-                closure = self.verifier.verify(
-                    candidate,
-                    partial(prepared_submap, keyframe.id),
-                    partial(prepared_submap, match.id),
-                    predicted,
-                    travelled,
-                )
-            closures.append(closure)
-            if closure.accepted:
-                self.graph.add_loop(closure.query, closure.match, closure.match_T_query)
-                self.last_loop_keyframe = keyframe.id
-                break
+            job.append((candidate, match, predicted, self.travelled - self.keyframe_travel[match.id]))
+        self.loop_closer.submit(LoopJob(keyframe, job))
+
+    def _add_verdicts(self, verdicts: list[LoopVerdict], index: int) -> list[LoopClosure]:
+        """Record the verified candidates; each accepted one becomes a loop factor (for the next graph update)."""
+        closures = []
+        for verdict in verdicts:
+            self.timings["verification"] += verdict.seconds
+            for closure in verdict.closures:
+                closure.extra["verdict_frame"] = index
+                if closure.accepted:
+                    self.graph.add_loop(closure.query, closure.match, closure.match_T_query)
+            closures += verdict.closures
         self.loops.extend(closures)
         return closures
 
@@ -265,16 +268,19 @@ class MappingPipeline:
         if self.log.gt_poses is not None:
             self.viz.log_trajectory("slam/ground_truth", inv(self.log.gt_poses[0]) @ self.log.gt_poses)
         skip = lambda index, error: mapper.skip(str(error))  # noqa: E731
-        for index, frame in iter_frames(self.log, self.config.data.on_bad_frame, on_skip=skip):
-            pose = mapper.step(frame)
-            if mapper.last_keyframe is not None:
-                self._log_keyframe(mapper.last_closures)
-            self._log_frame(index, frame, pose)
-            self.on_frame(index)
         try:
-            result = mapper.finish()
-        except DataError as exc:
-            raise DataError(f"{self.log.path}: {exc}") from None
+            for index, frame in iter_frames(self.log, self.config.data.on_bad_frame, on_skip=skip):
+                pose = mapper.step(frame)
+                if mapper.last_keyframe is not None or mapper.last_closures:
+                    self._log_keyframe(mapper.last_closures)
+                self._log_frame(index, frame, pose)
+                self.on_frame(index)
+            try:
+                result = mapper.finish()
+            except DataError as exc:
+                raise DataError(f"{self.log.path}: {exc}") from None
+        finally:
+            mapper.close()  # the worker of a run that failed
         result.metrics = self._metrics(result.odometry_poses, result.poses)
         self.viz.log_trajectory("slam/optimized", result.poses)
         if self.out is not None:

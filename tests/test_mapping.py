@@ -13,8 +13,9 @@ from slam.cli import app
 from slam.config import load_config
 from slam.datasets.base import FrameRange
 from slam.datasets.registry import open_drive_log
+from slam.datasets.scans import iter_frames
 from slam.map_io import load_prior_map
-from slam.mapping import MappingPipeline
+from slam.mapping import Mapper, MappingPipeline
 from slam.odometry import Odometry, deskew_scan, scaled_motion
 from slam.relocalization import CONVERGED, TRACKING
 from slam.sim import simulate_drive
@@ -172,3 +173,88 @@ def test_frame_loops_run_with_one_blas_and_one_torch_thread():
         assert all(pool["num_threads"] == 1 for pool in threadpool_info() if pool["user_api"] == "blas")
     after = torch.get_num_threads(), [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
     assert after == before
+
+
+class InlineVerificationMapper(Mapper):
+    """The reference for the loop closer: each keyframe's candidates verified on the frame loop, nearest first
+    until one is accepted, its loop factor added before that keyframe's graph update."""
+
+    last_loop_keyframe = -(10**9)
+
+    def step(self, frame):
+        index = self.frames
+        pose, scan = self._track(frame)
+        self.health.check(index, frame.stamp, scan, pose)
+        if self.selector.is_keyframe(pose):
+            keyframe = self._new_keyframe(index, frame, pose)
+            candidates = self.detector.add(keyframe.fingerprint, self.travelled)
+            closures = []
+            if keyframe.id - self.last_loop_keyframe >= self.config.loops.min_loop_interval:
+                for candidate in candidates[: self.config.loops.max_verifications]:
+                    match = self.keyframes[candidate.match]
+                    closure = self.verifier.verify(
+                        candidate,
+                        self.verifier.prepare(keyframe.submap, keyframe.normals),
+                        self.verifier.prepare(match.submap, match.normals),
+                        inv(self.graph.pose(match.id)) @ self.graph.pose(keyframe.id),
+                        self.travelled - self.keyframe_travel[match.id],
+                    )
+                    closures.append(closure)
+                    if closure.accepted:
+                        self.graph.add_loop(closure.query, closure.match, closure.match_T_query)
+                        self.last_loop_keyframe = keyframe.id
+                        break
+            self.loops.extend(closures)
+            self.graph.update(loop_added=any(closure.accepted for closure in closures))
+        return pose
+
+
+@pytest.fixture(scope="module")
+def revisit(tmp_path_factory):
+    """Once around a 70 m x 45 m block and 50 m on (vlp16, a scan every 1.5 m), mapped with verification on
+    the frame loop (the default)."""
+    folder = tmp_path_factory.mktemp("revisit")
+    route = block_route(folder / "block.tum", width=70.0, height=45.0, corner=10.0, laps=1.22)
+    log_path = simulate_drive(str(route), "vlp16", 0, folder / "log", seed=0, progress=False, frame_spacing=1.5)
+    config = load_config()
+    log = open_drive_log(log_path, config.data)
+    fingerprinter = load_fingerprinter("locnet")
+    return log, config, fingerprinter, MappingPipeline(log, config, fingerprinter).run()
+
+
+def _loops(result):
+    return [(loop.query, loop.match, loop.accepted, loop.reason) for loop in result.loops]
+
+
+def test_synchronous_verification_reproduces_verification_on_the_frame_loop(revisit):
+    log, config, fingerprinter, result = revisit
+    assert not config.verification.background and result.loops_accepted >= 2, _loops(result)
+    # Each verdict arrives in the step of its own keyframe.
+    assert all(loop.extra["verdict_frame"] == result.keyframes[loop.query].frame_index for loop in result.loops)
+    reference = InlineVerificationMapper(config, fingerprinter)
+    for _, frame in iter_frames(log):
+        reference.step(frame)
+    expected = reference.finish()
+    assert _loops(result) == _loops(expected)
+    for loop, same in zip(result.loops, expected.loops):
+        np.testing.assert_allclose(loop.match_T_query, same.match_T_query, atol=1e-6)
+    # KISS-ICP's multi-threaded sums differ in the last bits from run to run: poses agree to micrometres.
+    np.testing.assert_allclose(result.poses, expected.poses, atol=1e-6)
+
+
+def test_background_verification_closes_the_same_true_loops_while_the_frame_loop_goes_on(revisit):
+    log, config, fingerprinter, synchronous = revisit
+    background = config.model_copy(deep=True)
+    background.verification.background = True
+    result = MappingPipeline(log, background, fingerprinter).run()
+
+    accepted = lambda r: [(loop.query, loop.match) for loop in r.loops if loop.accepted]  # noqa: E731
+    assert accepted(result) == accepted(synchronous)
+    gt = inv(log.gt_poses[0]) @ log.gt_poses
+    for loop in (loop for loop in result.loops if loop.accepted):
+        query, match = (result.keyframes[k].frame_index for k in (loop.query, loop.match))
+        error_m, error_rad = pose_error(inv(gt[match]) @ gt[query], loop.match_T_query)
+        assert error_m < 0.5 and np.degrees(error_rad) < 2.0, f"false loop {query} -> {match}: {error_m:.2f} m"
+    # The frame loop did not wait: verdicts came in frames after their keyframe's.
+    assert any(loop.extra["verdict_frame"] > result.keyframes[loop.query].frame_index for loop in result.loops)
+    assert abs(result.metrics["ate_m"] - synchronous.metrics["ate_m"]) < 0.05, (result.metrics, synchronous.metrics)
