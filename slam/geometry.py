@@ -3,10 +3,10 @@
 Two voxel filters, named for the point each keeps per occupied voxel:
 
 - ``voxel_centroids``: the mean of the voxel's points (and of their normals, if any): Open3D's voxel grid. The
-  mean of several scans' points of one surface averages out their range noise: submaps, the map cloud, ICP
-  targets and the scans ICP registers against them.
+  mean of several scans' points of one surface averages out their range noise (keyframe submaps, the map cloud,
+  ICP against the map, the odometry health check).
 - ``first_point_per_voxel``: the first point that fell in the voxel, as measured: KISS-ICP's filter (its local
-  map keeps points so), ~5x faster. For one scan per frame.
+  map keeps points so), ~5x faster (the mapping pipeline's scan of every frame).
 """
 
 from __future__ import annotations
