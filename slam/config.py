@@ -89,6 +89,11 @@ class LoopConfig(Section):
 
 
 class VerificationConfig(Section):
+    background: bool = Field(
+        False,
+        description="verify loop candidates on a worker thread while odometry goes on; a loop enters the graph when "
+        "its verdict arrives (false: on the frame loop, at the keyframe)",
+    )
     yaw_steps: int = Field(
         36, description="yaws scored by the coarse search before ICP (fingerprints carry no heading)"
     )

@@ -26,10 +26,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
-import os
-import shutil
 import socket
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -40,7 +37,9 @@ import numpy as np
 import open3d as o3d
 
 from slam import __version__
+from slam.atomic import atomic_folder
 from slam.config import PipelineConfig, save_config
+from slam.geometry import point_cloud, voxel_centroids
 from slam.trajectory_io import read_kitti_poses, write_trajectory
 from slam.types import DataError, Keyframe, LoopClosure, inv, transform_points, yaw_of
 
@@ -108,7 +107,7 @@ class PriorMap:
 
 
 def build_map_cloud(poses: np.ndarray, submaps: Sequence[np.ndarray], voxel: float) -> np.ndarray:
-    """Submaps placed at their (optimized) poses, merged and voxelized with open3d."""
+    """Submaps placed at their (optimized) poses, merged and voxelized (voxel centroids)."""
     cloud, pending, pending_points = o3d.geometry.PointCloud(), [], 0
     for pose, submap in zip(poses, submaps):
         pending.append(transform_points(pose, np.asarray(submap, float)))
@@ -128,7 +127,7 @@ _MIN_MERGE_POINTS = 1_000_000
 def _merge(cloud: o3d.geometry.PointCloud, parts: list[np.ndarray], voxel: float) -> o3d.geometry.PointCloud:
     if not parts:
         return cloud
-    return (cloud + o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.vstack(parts)))).voxel_down_sample(voxel)
+    return voxel_centroids(cloud + point_cloud(np.vstack(parts)), voxel)
 
 
 def frame_poses_from_keyframes(
@@ -242,8 +241,7 @@ def save_prior_map(
     if map_cloud is None:
         map_cloud = build_map_cloud(poses, [kf.submap for kf in keyframes], config.map.map_voxel)
 
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.partial-", dir=path.parent))
-    try:
+    with atomic_folder(path) as tmp:
         frames = np.array([kf.frame_index for kf in keyframes], dtype=np.int64)
         np.savez(
             tmp / "keyframes.npz",
@@ -261,7 +259,7 @@ def save_prior_map(
             np.save(
                 tmp / "submaps" / "normals.npy", np.concatenate([kf.normals for kf in keyframes]).astype(np.float16)
             )
-        ply = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(map_cloud, dtype=np.float64)))
+        ply = point_cloud(map_cloud)
         if not o3d.io.write_point_cloud(str(tmp / "map.ply"), ply):
             raise MapError(f"{tmp / 'map.ply'}: open3d could not write the map cloud")
         graph.save_g2o(tmp / "graph.g2o")
@@ -303,26 +301,7 @@ def save_prior_map(
         }
         # The manifest goes last: a folder without it is never taken for a map.
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, default=str))
-        _swap_into_place(tmp, path)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return path
-
-
-def _swap_into_place(tmp: Path, path: Path) -> None:
-    if not path.exists():
-        os.replace(tmp, path)
-        return
-    old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old-", dir=path.parent))
-    os.replace(path, old / "map")  # a rename within one folder: the old map stays whole until removed
-    try:
-        os.replace(tmp, path)
-    except BaseException:
-        os.replace(old / "map", path)
-        raise
-    finally:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def read_manifest(path: Path | str) -> dict:

@@ -20,6 +20,7 @@ from locnet.config import RepresentationConfig
 from slam.datasets.base import DriveLog
 from slam.datasets.scans import iter_frames, logger
 from slam.fingerprints import frame_representation
+from slam.sim.truth import read_sim_info
 from slam.types import DataError
 
 DEFAULT_CACHE = Path(os.environ.get("LOCNET_SLAM_CACHE", Path.home() / ".cache" / "locnet-slam"))
@@ -33,13 +34,10 @@ def world_frame(log: DriveLog) -> tuple[str, np.ndarray]:
     their own.
     """
     path = Path(log.path).resolve()
-    for folder in (path, *path.parents[:2]):
-        meta = folder / "sim.json"
-        if meta.is_file():
-            info = json.loads(meta.read_text())
-            return f"{info['route']}|seed={info['seed']}|world={info.get('world_family', 'town')}", np.asarray(
-                info["world_T_origin"], dtype=float
-            )
+    info = read_sim_info(path)
+    if info is not None:
+        world = f"{info['route']}|seed={info['seed']}|world={info.get('world_family', 'town')}"
+        return world, np.asarray(info["world_T_origin"], dtype=float)
     return str(path), np.eye(4)
 
 
