@@ -66,6 +66,25 @@ class OdometryConfig(_Section):
         le=1.0,
         description="more unmatched points than this (voxelized; ~0.15 normally): registration failed",
     )
+    # Rescue: a registration that fits the previous scan poorly is retried from other initial guesses (no motion,
+    # the last good velocity over the real frame interval, yaw steps around the constant-velocity guess).
+    rescue: bool = Field(True, description="retry poorly fitting registrations from other initial guesses")
+    rescue_unmatched_fraction: float = Field(
+        0.35,
+        gt=0.0,
+        le=1.0,
+        description="retry when more of the scan than this lands farther than match_distance from the previous scan",
+    )
+    rescue_yaw_step_deg: float = Field(5.0, gt=0.0, description="yaw offsets tried: multiples of this (degrees) ...")
+    rescue_yaw_steps: int = Field(
+        3, ge=0, description="... up to this many on each side of the constant-velocity guess"
+    )
+    rescue_min_improvement: float = Field(
+        0.05,
+        ge=0.0,
+        description="an alternative replaces the constant-velocity result when it leaves this much less unmatched "
+        "(and no more than max_unmatched_fraction)",
+    )
 
 
 class KeyframeConfig(_Section):

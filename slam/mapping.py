@@ -46,6 +46,7 @@ class MappingResult:
     timings: dict[str, float]  # seconds per stage, summed over the run
     metrics: dict[str, float] = field(default_factory=dict)  # ATE / drift when the log has ground truth
     warnings: list[str] = field(default_factory=list)  # skipped frames, featureless stretches, dropped frames
+    odometry_rescues: int = 0  # frames the odometry registered again from another initial guess
     map_path: Path | None = None
 
     @property
@@ -119,7 +120,7 @@ class MappingPipeline:
         for index, frame in iter_frames(self.log, self.config.data.on_bad_frame, on_skip=self._skip):
             pose, scan = self._track(frame)
             with self._timed("odometry health"):
-                self.health.check(index, frame.stamp, scan, pose)
+                self.health.check(index, frame.stamp, scan, pose, self.odometry.rescue)
             if self.selector.is_keyframe(pose):
                 keyframe = self._new_keyframe(index, frame, pose)
                 closures = self._close_loops(keyframe)
@@ -145,6 +146,7 @@ class MappingPipeline:
             timings=dict(self.timings),
             metrics=self._metrics(odometry_poses, poses),
             warnings=self.health.warnings(),
+            odometry_rescues=len(self.odometry.rescues),
         )
         self.viz.log_trajectory("slam/optimized", poses)
         if self.out is not None:

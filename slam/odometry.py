@@ -14,17 +14,31 @@ moved back to the stamp. Mid-sweep, because the velocity used to deskew comes fr
 a velocity error then only bends the scan, whereas deskewing to the sweep start also shifts the whole
 scan by half the error, which shifts the next pose, the next velocity, and so on. At 10 Hz that loop
 oscillated with growing amplitude (0.5 m / 1.5 m steps for 1 m, diverging within 40 frames).
+
+KISS-ICP registers each scan from one initial guess, the constant-velocity one. At a low frame rate (a thinned or
+5 Hz log, dropped frames) the turn rate changes a lot between frames at corner entries and exits, the guess
+misses by several degrees and ICP can stop in a wrong minimum, which then sits in its local map for good.
+``RegistrationRescue`` checks each result against the previous scan and, when it fits poorly, retries from
+other guesses (see there).
 """
 
 from __future__ import annotations
 
+import logging
+from dataclasses import dataclass
+
 import numpy as np
 from kiss_icp.config import KISSConfig
 from kiss_icp.kiss_icp import KissICP
+from kiss_icp.mapping import VoxelHashMap
+from kiss_icp.registration import Registration
 from scipy.spatial.transform import Rotation
 
 from slam.config import DataConfig, OdometryConfig
+from slam.odometry_health import ScanContinuity
 from slam.types import Frame, inv, transform_points
+
+logger = logging.getLogger("slam.odometry")
 
 
 def kiss_config(odometry: OdometryConfig, data: DataConfig) -> KISSConfig:
@@ -79,10 +93,98 @@ def deskew_scan(
     return turned.T @ axes
 
 
+@dataclass(frozen=True)
+class Rescue:
+    """A frame whose constant-velocity registration fit poorly and that another initial guess registered better.
+    Fits: the share of the scan farther than ``match_distance`` from the previous scan (``ScanContinuity``)."""
+
+    stamp: float
+    guess: str  # the initial guess that won: "no motion", "last good velocity", "yaw +5 deg", ...
+    unmatched_before: float
+    unmatched_after: float
+
+
+class RegistrationRescue:
+    """KISS-ICP's ``Registration`` for ``KissICP.register_frame``, which calls ``align_points_to_map`` once per
+    frame with its constant-velocity guess and then updates its adaptive threshold, local map and velocity with
+    the pose it gets back. Here that result is checked against the previous scan first (one kd-tree query); when
+    too much of the scan lands away from it, ICP runs again from ``guesses`` (set per frame by ``Odometry``) and
+    from yaw steps around the constant-velocity guess, and the best fit goes back to KISS-ICP. The trials only
+    read the local map, so KISS-ICP's state sees one registration per frame, as ever."""
+
+    def __init__(self, registration: Registration, config: OdometryConfig):
+        self.registration = registration
+        self.config = config
+        self.previous = ScanContinuity(config)  # the previous frame's scan, placed by its pose
+        self.guesses: dict[str, np.ndarray] = {}  # name -> world pose: this frame's other initial guesses
+        self.unmatched = 0.0  # this frame's fit, as returned
+        self.rescue: tuple[str, float] | None = None  # this frame's winning guess and the fit it replaced
+        self.retried = 0  # frames registered more than once
+
+    def align_points_to_map(
+        self,
+        points: np.ndarray,
+        voxel_map: VoxelHashMap,
+        initial_guess: np.ndarray,
+        max_correspondance_distance: float,
+        kernel: float,
+    ) -> np.ndarray:
+        def align(guess: np.ndarray) -> np.ndarray:
+            return self.registration.align_points_to_map(
+                points, voxel_map, guess, max_correspondance_distance=max_correspondance_distance, kernel=kernel
+            )
+
+        pose = align(initial_guess)
+        self.unmatched, self.rescue = 0.0, None
+        if not self.config.rescue:
+            return pose
+        self.unmatched = self.previous.fraction(points, pose)
+        if self.unmatched <= self.config.rescue_unmatched_fraction:
+            return pose
+        self.retried += 1
+        config = self.config
+        yaws = [k * config.rescue_yaw_step_deg for k in range(1, config.rescue_yaw_steps + 1)]
+        guesses = {
+            **self.guesses,
+            **{f"yaw {yaw:+g} deg": initial_guess @ _yawed(yaw) for yaw in sorted(yaws + [-y for y in yaws], key=abs)},
+        }
+        # To win, a trial must fit clearly better, and not be a failed registration itself (a scene that jumped
+        # farther than any guess reaches can fit a turned pose slightly better).
+        to_beat = min(self.unmatched - config.rescue_min_improvement, config.max_unmatched_fraction)
+        best = (to_beat, None, pose)
+        for name, guess in guesses.items():
+            if np.allclose(guess, initial_guess, atol=1e-6):
+                continue  # the same start gives the same result
+            trial = align(guess)
+            unmatched = self.previous.fraction(points, trial)
+            if unmatched < best[0]:
+                best = (unmatched, name, trial)
+        if best[1] is not None:
+            self.rescue = (best[1], self.unmatched)
+            self.unmatched, pose = best[0], best[2]
+        return pose
+
+    def remember(self, scan: np.ndarray, pose: np.ndarray) -> None:
+        """The registered frame's scan (KISS-ICP's map voxels) and pose: the next frame's previous scan."""
+        if self.config.rescue:
+            self.previous.remember(scan, pose)
+
+
+def _yawed(degrees: float) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_euler("z", degrees, degrees=True).as_matrix()
+    return out
+
+
 class _KissICP(KissICP):
-    """KISS-ICP that keeps the scan it voxelized for its local map: the mapping pipeline's submaps reuse it."""
+    """KISS-ICP that keeps the scan it voxelized for its local map (the mapping pipeline's submaps reuse it) and
+    registers through ``RegistrationRescue``."""
 
     last_downsampled: np.ndarray = np.zeros((0, 3))
+
+    def __init__(self, config: KISSConfig, odometry: OdometryConfig):
+        super().__init__(config)
+        self.registration = RegistrationRescue(self.registration, odometry)
 
     def voxelize(self, iframe):
         source, self.last_downsampled = super().voxelize(iframe)
@@ -90,27 +192,32 @@ class _KissICP(KissICP):
 
 
 class Odometry:
-    """``register_frame(frame) -> world_T_sensor`` at the frame's stamp (first frame at the identity)."""
+    """``register_frame(frame) -> world_T_sensor`` at the frame's stamp (first frame at the identity).
+
+    ``rescue``: the last frame's ``Rescue`` (None when its constant-velocity registration was kept); ``rescues``:
+    all of them."""
 
     def __init__(self, odometry: OdometryConfig, data: DataConfig):
         self.odometry_config = odometry
         self.data_config = data
-        self._icp = _KissICP(kiss_config(odometry, data))
+        self._icp = _KissICP(kiss_config(odometry, data), odometry)
+        self._registration: RegistrationRescue = self._icp.registration
         self.downsample_voxel = 0.5 * self._icp.config.mapping.voxel_size  # KISS-ICP's voxel for its map
         self.poses: list[np.ndarray] = []
         self._stamps: list[float] = []
         self._scan = np.zeros((0, 3))  # the last deskewed, range-cropped scan, sensor frame at mid-sweep ...
         self._stamp_T_reference = np.eye(4)  # ... and that frame in the stamp's
+        self._good_motion: tuple[np.ndarray, float] | None = None  # the last well-fitting frame's motion, seconds
+        self.rescue: Rescue | None = None
+        self.rescues: list[Rescue] = []
+
+    def _seconds(self, earlier: float, later: float) -> float:
+        """Seconds between two stamps; the nominal frame period where the stamps cannot tell."""
+        return later - earlier if np.isfinite(later - earlier) and later > earlier else self.data_config.frame_period
 
     def _frame_interval(self) -> float:
         """Seconds between the last two frames (the span of ``last_delta``)."""
-        if (
-            len(self._stamps) >= 2
-            and np.isfinite(self._stamps[-1] - self._stamps[-2])
-            and self._stamps[-1] > self._stamps[-2]
-        ):
-            return self._stamps[-1] - self._stamps[-2]
-        return self.data_config.frame_period
+        return self._seconds(*self._stamps[-2:]) if len(self._stamps) >= 2 else self.data_config.frame_period
 
     def register_frame(self, frame: Frame) -> np.ndarray:
         points, stamp_T_reference = frame.points, np.eye(4)
@@ -119,12 +226,41 @@ class Odometry:
             reference = 0.5 * float(frame.times.min() + frame.times.max())  # mid-sweep (see the module docstring)
             points = deskew_scan(points, frame.times, velocity, seconds, reference)
             stamp_T_reference = scaled_motion(velocity, reference / seconds)
+        elapsed = self._seconds(self._stamps[-1], float(frame.stamp)) if self._stamps else self.data_config.frame_period
+        self._registration.guesses = self._rescue_guesses(elapsed)
         self._scan, _ = self._icp.register_frame(points, np.array([]))
+        self._registered(float(frame.stamp), elapsed)
         self._stamp_T_reference = stamp_T_reference
         pose = self._icp.last_pose @ inv(stamp_T_reference)
         self.poses.append(pose)
         self._stamps.append(float(frame.stamp))
         return pose
+
+    def _rescue_guesses(self, elapsed: float) -> dict[str, np.ndarray]:
+        """Initial guesses besides the constant-velocity one, for a poor registration ``elapsed`` seconds after
+        the last frame: no motion (a stop, a spliced log), and the last well-fitting frame's velocity over the
+        real interval (dropped frames, or a poor last frame whose motion the constant-velocity guess repeats)."""
+        guesses = {"no motion": self._icp.last_pose}
+        if self._good_motion is not None:
+            motion, seconds = self._good_motion
+            guesses["last good velocity"] = self._icp.last_pose @ scaled_motion(motion, elapsed / seconds)
+        return guesses
+
+    def _registered(self, stamp: float, elapsed: float) -> None:
+        registration = self._registration
+        self.rescue = None
+        if registration.rescue is not None:
+            guess, before = registration.rescue
+            self.rescue = Rescue(stamp, guess, before, registration.unmatched)
+            self.rescues.append(self.rescue)
+            logger.info(
+                "odometry rescued at stamp %.3f s: the constant-velocity registration left %.0f%% of the scan "
+                "unmatched, a start from %s %.0f%%",
+                stamp, 100 * before, guess, 100 * registration.unmatched,
+            )  # fmt: skip
+        if registration.unmatched <= self.odometry_config.rescue_unmatched_fraction:
+            self._good_motion = (self._icp.last_delta, elapsed)
+        registration.remember(self._icp.last_downsampled, self._icp.last_pose)
 
     @property
     def last_scan(self) -> np.ndarray:

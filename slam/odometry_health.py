@@ -6,12 +6,14 @@ returns a pose anyway. Both are cheap to spot from the input: the scan's surface
 When it does lose track, the output shows it: the frame-to-frame motion jumps to a speed, rotation rate or
 velocity change no vehicle has (a scan from elsewhere, ICP in a wrong minimum), or ICP stays put while the
 scene jumps (spliced logs: most of the scan, placed by the odometry, lands away from the previous scan). The
-pipeline keeps KISS-ICP's poses; the warnings say which frames to distrust.
+pipeline keeps KISS-ICP's poses; the warnings say which frames to distrust. The odometry repairs the commonest
+case itself (``slam.odometry.RegistrationRescue``); the frames it repaired are listed too.
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
+from typing import TYPE_CHECKING
 
 import numpy as np
 import open3d as o3d
@@ -19,6 +21,9 @@ from scipy.spatial import cKDTree
 
 from slam.config import OdometryConfig
 from slam.types import inv, transform_points
+
+if TYPE_CHECKING:
+    from slam.odometry import Rescue
 
 _MIN_INTERVALS = 3  # frame intervals seen before the median period is trusted
 _MATCH_SAMPLES = 1000  # scan points checked against the previous scan: the fraction to +-1.6 %, in ~1 ms
@@ -44,22 +49,32 @@ class ScanContinuity:
         self.last: tuple[np.ndarray, cKDTree] | None = None  # the previous scan's pose and kd-tree
 
     def unmatched(self, points: np.ndarray, pose: np.ndarray) -> float:
-        """0 for the first scan (and an empty one)."""
-        fraction = 0.0
-        if self.last is not None and len(points):
-            last_pose, last_tree = self.last
-            sample = points[:: max(1, len(points) // _MATCH_SAMPLES)]
-            distance, _ = last_tree.query(
-                transform_points(inv(last_pose) @ pose, sample), distance_upper_bound=self.config.match_distance
-            )
-            fraction = float(np.mean(np.isinf(distance)))
-        self.last = (pose, cKDTree(points)) if len(points) else None
+        """0 for the first scan (and an empty one); ``points`` then become the previous scan."""
+        fraction = self.fraction(points, pose)
+        self.remember(points, pose)
         return fraction
+
+    def fraction(self, points: np.ndarray, pose: np.ndarray) -> float:
+        """``unmatched`` without remembering the scan: scores several poses of one scan (odometry rescue)."""
+        if self.last is None or not len(points):
+            return 0.0
+        last_pose, last_tree = self.last
+        sample = points[:: max(1, len(points) // _MATCH_SAMPLES)]
+        distance, _ = last_tree.query(
+            transform_points(inv(last_pose) @ pose, sample), distance_upper_bound=self.config.match_distance
+        )
+        return float(np.mean(np.isinf(distance)))
+
+    def remember(self, points: np.ndarray, pose: np.ndarray) -> None:
+        """``points`` placed by ``pose`` become the previous scan."""
+        # An unbalanced tree builds in half the time and answers these queries as fast (one build per frame).
+        self.last = (pose, cKDTree(points, balanced_tree=False, compact_nodes=False)) if len(points) else None
 
 
 class OdometryHealth:
-    """``check(index, stamp, scan, pose)`` per tracked frame (``pose``: its odometry pose), ``skipped(index,
-    reason)`` per bad one; ``warnings()`` lists each problem once, with consecutive frames merged into ranges."""
+    """``check(index, stamp, scan, pose, rescue)`` per tracked frame (``pose``: its odometry pose, ``rescue``: the
+    odometry's for it), ``skipped(index, reason)`` per bad one; ``warnings()`` lists each problem once, with
+    consecutive frames merged into ranges."""
 
     def __init__(self, config: OdometryConfig):
         self.config = config
@@ -73,8 +88,11 @@ class OdometryHealth:
         self.jumps: list[tuple[int, float, float, float]] = []  # (frame, m/s, m/s^2, deg/s)
         self.continuity = ScanContinuity(config)
         self.unmatched: list[tuple[int, float]] = []  # (frame, fraction of its scan away from the previous one)
+        self.rescues: list[tuple[int, Rescue]] = []
 
-    def check(self, index: int, stamp: float, scan: np.ndarray, pose: np.ndarray) -> None:
+    def check(self, index: int, stamp: float, scan: np.ndarray, pose: np.ndarray, rescue: Rescue | None = None) -> None:
+        if rescue is not None:
+            self.rescues.append((index, rescue))
         if self.last is not None:
             previous, previous_stamp = self.last
             interval = stamp - previous_stamp
@@ -152,6 +170,13 @@ class OdometryHealth:
                 f"{self.config.match_distance:g} m from the previous one, limit {self.config.max_unmatched_fraction:.0%}): "
                 "the scene jumped or ICP stopped in a wrong minimum; the odometry poses were kept, "
                 "the map may be misaligned from here"
+            )
+        for frames, rows in _runs(self.rescues):
+            guesses = ", ".join(dict.fromkeys(rescue.guess for _, rescue in rows))
+            out.append(
+                f"{frames}: odometry rescued (the constant-velocity registration left up to "
+                f"{max(rescue.unmatched_before for _, rescue in rows):.0%} of the scan unmatched; registered again "
+                f"from {guesses}): a fast turn, a low frame rate or a gap in the log"
             )
         return out
 

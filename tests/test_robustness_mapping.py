@@ -79,10 +79,13 @@ def test_featureless_stretch_and_dropped_frames_are_reported(town_log, tmp_path)
     )
     gaps = [w for w in result.warnings if "dropped frames" in w]
     assert len(gaps) == 1 and gaps[0].startswith("frame 22: 0.60 s after frame 21"), result.warnings
-    # The odometry did lose track at both troubles (it lags on the featureless scans, then catches up): jump
-    # warnings there, and nothing about the healthy frames.
+    # The odometry lags on the featureless scans, then catches up: jump warnings there. Across the gap the
+    # constant-velocity guess covers one frame period of the six: registered again from the last good velocity
+    # over the real interval. Nothing about the healthy frames.
+    rescued = [w for w in result.warnings if "odometry rescued" in w]
+    assert any(w.startswith("frame 22:") and "last good velocity" in w for w in rescued), result.warnings
     others = [w for w in result.warnings if w not in featureless + gaps]
-    assert all("odometry jumped" in w or "registration failed" in w for w in others), others
+    assert all("odometry jumped" in w or "registration failed" in w or "odometry rescued" in w for w in others), others
     assert {int(re.match(r"frames? (\d+)", w).group(1)) for w in others} <= {10, 11, 12, 13, 14, 15, 22, 23}, others
 
 
@@ -109,11 +112,15 @@ def test_odometry_jumps_are_reported_with_their_frames(tmp_path):
 
     assert result.frames == 37 and len(result.poses) == 37  # the run went on to the end
     jumps = [w for w in result.warnings if "odometry jumped" in w or "registration failed" in w]
-    assert jumps == result.warnings, result.warnings  # nothing else, and nothing about the healthy frames
+    rescued = [w for w in result.warnings if "odometry rescued" in w]
+    assert jumps + rescued == result.warnings, result.warnings  # nothing else, and nothing about the healthy frames
     # The foreign scan at frame 10, and the frames after it whose deskew used the jump's velocity.
     first_frames = [tuple(map(int, re.match(r"frames? (\d+)(?:-(\d+))?:", w).groups(default="-1"))) for w in jumps]
     assert any(first == 10 for first, _ in first_frames), jumps
-    assert any(w.startswith("frame 25:") and "registration failed" in w for w in jumps), jumps
+    # At the splice KISS-ICP alone stays put (most of the scan lands away from the previous one); registered
+    # again from other guesses, the odometry follows the scene, and the 6 m leap in 0.2 s is a jump.
+    assert len(rescued) == 1 and rescued[0].startswith("frame 25:"), rescued
+    assert any(re.match(r"frames? 25\b", w) and "odometry jumped" in w for w in jumps), jumps
     assert all(first == 25 or 10 <= first and last <= 14 for first, last in first_frames), jumps
     report = write_mapping_report(tmp_path / "report", result, None).read_text()
-    assert "## Warnings" in report and all(f"- {w}" in report for w in jumps), report
+    assert "## Warnings" in report and all(f"- {w}" in report for w in result.warnings), report

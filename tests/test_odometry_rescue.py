@@ -1,0 +1,83 @@
+"""Odometry rescue: a registration that fits the previous scan poorly is retried from other initial guesses."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from slam.config import load_config
+from slam.datasets.base import FrameRange, SubsetLog
+from slam.datasets.registry import open_drive_log
+from slam.odometry import Odometry, Rescue
+from slam.odometry_health import OdometryHealth
+from slam.sim import simulate_drive
+from slam.types import inv, pose_error
+
+pytestmark = pytest.mark.slow
+
+FIRST = 170  # route poses 170-289 of the town: a straight, its first 90 deg corner (~200-260), a straight
+
+
+@pytest.fixture(scope="module")
+def town_corner(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("corner") / "log"
+    return simulate_drive("town", "vlp16", 0, out, FrameRange(FIRST, 290), seed=0, progress=False)
+
+
+def run_odometry(log, rescue: bool) -> tuple[Odometry, np.ndarray, list[int]]:
+    """The odometry, its poses, and how many times each frame went through KISS-ICP's registration."""
+    config = load_config(overrides={"odometry.rescue": rescue})
+    odometry = Odometry(config.odometry, config.data)
+    registration = odometry._registration.registration  # KISS-ICP's own
+    align, calls = registration.align_points_to_map, []
+
+    def counted(*args, **kwargs):
+        calls[-1] += 1
+        return align(*args, **kwargs)
+
+    registration.align_points_to_map = counted
+    poses = []
+    for i in range(len(log)):
+        calls.append(0)
+        poses.append(odometry.register_frame(log[i]))
+    return odometry, np.stack(poses), calls
+
+
+def test_a_fast_turn_at_a_low_rate_is_rescued(town_corner):
+    # 5 Hz on the straights, 2.5 Hz through the corner (a slow sensor, or every other frame dropped): the turn
+    # rate then changes by up to 20 deg between frames and the constant-velocity guess misses by as much.
+    offsets = np.r_[np.arange(0, 30, 2), np.arange(30, 80, 4), np.arange(80, 120, 2)]
+    log = SubsetLog(open_drive_log(town_corner, load_config().data), offsets)
+    before, after = list(offsets).index(30) - 1, list(offsets).index(80) + 1  # the corner lies in between
+    truth = inv(log.gt_poses[before]) @ log.gt_poses[after]
+    errors = {}
+    for rescue in (False, True):
+        odometry, poses, _ = run_odometry(log, rescue)
+        error_m, error_rad = pose_error(truth, inv(poses[before]) @ poses[after])
+        errors[rescue] = (error_m, np.degrees(error_rad), odometry.rescues)
+    assert errors[False][1] > 10.0 and not errors[False][2], errors  # lost: KISS-ICP alone
+    error_m, error_deg, rescues = errors[True]
+    assert error_m < 1.0 and error_deg < 3.0, errors
+    assert rescues and all(r.unmatched_after < r.unmatched_before - 0.05 for r in rescues), rescues
+    stamps = [log[i].stamp for i in range(before, after + 1)]
+    assert all(stamps[0] <= r.stamp <= stamps[-1] for r in rescues), (rescues, stamps)
+
+
+def test_good_frames_are_registered_once_and_as_without_the_rescue(town_corner):
+    log = open_drive_log(town_corner, load_config().data)  # 10 Hz, the corner included: every frame is good
+    odometry, poses, calls = run_odometry(log, rescue=True)
+    assert calls == [1] * len(log) and odometry.rescues == []
+    _, unchecked, _ = run_odometry(log, rescue=False)
+    np.testing.assert_allclose(poses, unchecked, atol=1e-9)  # KISS-ICP's threaded sums differ in the last bits
+
+
+def test_rescues_are_reported_with_their_frames():
+    health = OdometryHealth(load_config().odometry)
+    scan = np.random.default_rng(0).uniform(-20.0, 20.0, (2000, 3))
+    for index in range(10):
+        rescue = Rescue(0.1 * index, "yaw -10 deg" if index < 6 else "no motion", 0.6 + 0.01 * index, 0.2)
+        health.check(index, 0.1 * index, scan, np.eye(4), rescue if index in (4, 5, 6, 8) else None)
+    rescued = [w for w in health.warnings() if "odometry rescued" in w]
+    assert len(rescued) == 2, rescued
+    assert rescued[0].startswith("frames 4-6:") and "66%" in rescued[0] and "yaw -10 deg, no motion" in rescued[0]
+    assert rescued[1].startswith("frame 8:") and "68%" in rescued[1]
