@@ -53,6 +53,7 @@ class MappingResult:
     timings: dict[str, float]  # seconds per stage, summed over the run
     metrics: dict[str, float] = field(default_factory=dict)  # ATE / drift when the log has ground truth
     warnings: list[str] = field(default_factory=list)  # skipped frames, featureless stretches, dropped frames
+    odometry_rescues: int = 0  # frames the odometry registered again from another initial guess
     map_path: Path | None = None
     stamps: np.ndarray | None = None  # (N,) one per input frame, NaN for a skipped one
 
@@ -116,7 +117,7 @@ class Mapper:
         index = self.frames
         pose, scan = self._track(frame)
         with self.timed("odometry health"):
-            self.health.check(index, frame.stamp, scan, pose)
+            self.health.check(index, frame.stamp, scan, pose, self.odometry.rescue)
         self.last_keyframe = None
         if self.selector.is_keyframe(pose):
             self.last_keyframe = self._new_keyframe(index, frame, pose)
@@ -162,6 +163,7 @@ class Mapper:
             seconds=time.perf_counter() - self._started,
             timings=dict(self.timings),
             warnings=self.health.warnings(),
+            odometry_rescues=len(self.odometry.rescues),
             stamps=np.array(self.stamps),
         )
 
