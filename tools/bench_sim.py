@@ -21,12 +21,12 @@ from rich.console import Console
 from rich.table import Table
 
 from locnet.representation import ring_histograms
-from slam.config import DataConfig, OdometryConfig
+from slam.benchmarks.harness import odometry_only
+from slam.config import load_config
 from slam.datasets import open_drive_log
 from slam.datasets.base import FrameRange
 from slam.datasets.rings import recover_rings
 from slam.metrics import kitti_drift
-from slam.odometry import Odometry
 from slam.sim import DriveSimulator, load_route, simulate_drive
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti" / "sequences" / "00" / "velodyne"
@@ -102,15 +102,13 @@ def odometry_drift(frames: int) -> None:
         started = time.perf_counter()
         simulate_drive("kitti00", "hdl64", 0, out, FrameRange(0, frames), seed=0, progress=False)
         simulated = time.perf_counter() - started
-        log = open_drive_log(out, DataConfig())
-        odometry = Odometry(OdometryConfig(voxel_size=1.0), DataConfig())
-        started = time.perf_counter()
-        estimate = np.stack([odometry.register_frame(log[i]) for i in range(len(log))])
-        elapsed = time.perf_counter() - started
-        drift = kitti_drift(log.gt_poses, estimate)
+        config = load_config()
+        log = open_drive_log(out, config.data)
+        odometry = odometry_only(log, config)
+        drift = kitti_drift(log.gt_poses, odometry.poses)
     console.print(
         f"simulate_drive kitti00 hdl64 {frames} frames: {frames / simulated:.1f} scans/s (world building + writing included)\n"
-        f"KISS-ICP (slam.odometry, deskew on) on it: {frames / elapsed:.1f} frames/s; KITTI drift "
+        f"KISS-ICP (slam.odometry, deskew on) on it: {odometry.hz:.1f} frames/s; KITTI drift "
         + (
             "n/a (< 100 m)"
             if drift is None

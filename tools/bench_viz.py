@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from slam.benchmarks.harness import odometry_only
 from slam.config import PipelineConfig, VizConfig
 from slam.datasets import open_drive_log
-from slam.odometry import Odometry
 from slam.trajectory_io import read_kitti_poses
 from slam.types import transform_points
 from slam.viz import make_visualizer
@@ -27,11 +27,7 @@ DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti"
 
 
 def odometry_ms_per_frame(frames, config: PipelineConfig) -> float:
-    odometry = Odometry(config.odometry, config.data)
-    start = time.perf_counter()
-    for frame in frames[:6]:  # frames 0-5 are consecutive: real registration work
-        odometry.register_frame(frame)
-    return 1000 * (time.perf_counter() - start) / 6
+    return float(np.mean(odometry_only(frames[:6], config).frame_ms))  # frames 0-5 are consecutive: real registration
 
 
 def viz_run(frames, trajectory: np.ndarray, count: int, viz_config: VizConfig, path: Path) -> float:

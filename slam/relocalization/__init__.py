@@ -11,11 +11,12 @@ from slam.relocalization.pipeline import (
     Relocalizer,
     RelocResult,
     ground_truth_in_map_frame,
+    submap_source,
 )
 from slam.relocalization.tracking import MapRegistration, PoseTracker, Registration
 
 __all__ = [
     "CONVERGED", "LOST", "SEARCHING", "TRACKING", "Estimate", "FrameState", "MapRegistration", "ParticleFilter",
     "PoseTracker", "Registration", "RelocResult", "RelocalizationPipeline", "Relocalizer", "ground_truth_in_map_frame",
-    "low_variance_resample",
+    "low_variance_resample", "submap_source",
 ]  # fmt: skip

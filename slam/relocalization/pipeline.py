@@ -337,6 +337,17 @@ def summarize(result: RelocResult, max_fingerprint_distance: float) -> dict:
         summary["map_consistent_median_error_m"] = float(np.median(t))
         summary["map_consistent_median_heading_error_deg"] = float(np.median(h))
         summary["map_consistent_share_below_0.1m_0.2deg"] = float(np.mean((t < 0.1) & (h < 0.2)))
+        errors = np.array([pose_error(g, p) for g, p in zip(result.map_consistent_gt_poses, result.poses)])
+        rotation_deg = np.degrees(errors[:, 1])
+        # The full 3-D rotation error, stricter than the heading: pitch and roll count too.
+        summary["map_consistent_share_below_0.1m_0.2deg_3d"] = float(
+            np.mean((errors[tracked, 0] < 0.1) & (rotation_deg[tracked] < 0.2))
+        )
+        # Success as the relocalization benchmark counts it: right from the first convergence to the end.
+        after = slice(int(converged_at[0]), None)
+        summary["map_consistent_held_after_convergence"] = bool(
+            np.all((errors[after, 0] < 1.0) & (rotation_deg[after] < 2.0))
+        )
     return summary
 
 

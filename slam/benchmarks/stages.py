@@ -1,29 +1,28 @@
-"""What a user asks before adopting locnet-slam: per-stage cost, scaling, and peers, each against a baseline
-measured in the same run.
+"""``locnet-slam bench``: what a user asks before adopting locnet-slam: per-stage cost, scaling, and peers, each
+against a baseline measured in the same run.
 
-1. Stages on simulated HDL-64 scans of the built-in town (cached under tools/output/bench_logs): median and
-   p95 ms of representation, fingerprint inference, kd-tree query, loop verification, iSAM2 update, MCL
-   update and ICP tracking, each next to KISS-ICP's own per-frame time and the 100 ms sensor period;
-   end-to-end Hz and peak RSS of ``map`` and ``relocalize``.
+1. Stages on simulated HDL-64 scans of the built-in town: median and p95 ms of representation, fingerprint
+   inference, kd-tree query, loop verification, iSAM2 update, MCL update and ICP tracking, each next to
+   KISS-ICP's own per-frame time (``harness.odometry_only``) and the 100 ms sensor period; end-to-end Hz and
+   peak RSS of ``map`` and ``relocalize`` (``MappingPipeline``, ``RelocalizationPipeline``).
 2. Scaling: single-query latency, build time and memory of the fingerprint index from 1e3 to 1e6
    fingerprints (tiled real fingerprints plus noise) for brute-force numpy (baseline), scipy cKDTree,
    faiss IndexFlatL2 and faiss IVF; mapping time per stage versus route length.
-3. Peers on the same sequence: KISS-ICP odometry, KISS-SLAM, MapClosures: ATE, loops, loop precision
-   (false when the ground-truth error exceeds 0.5 m or 2 deg), Hz, each as a ratio to ours.
+3. Peers on the same sequence, under the fair protocol of ``slam.benchmarks.harness``: KISS-ICP odometry,
+   KISS-SLAM, MapClosures: ATE, loops, true loops, Hz, each as a ratio to ours.
 
-The machine may be shared: the load average is printed next to the figures.
+The machine may be shared: the load average is printed next to the figures. Simulated logs are cached in
+``bench_logs`` next to the report.
 
-    .venv/bin/python tools/bench.py --quick          # ~3 min once the logs are cached
-    .venv/bin/python tools/bench.py                  # full, ~20 min
-    locnet-slam bench --quick --out tools/output/bench_quick.md
+    locnet-slam bench --quick          # ~3 min once the logs are cached
+    locnet-slam bench                  # full, ~20 min
 """
 
 from __future__ import annotations
 
-import argparse
 import gc
 import os
-import sys
+import pickle
 import tempfile
 import time
 from collections.abc import Callable
@@ -35,28 +34,32 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling bench_*.py scripts
-from bench_mapping import loop_precision, odometry_only, trajectory_figures  # noqa: E402
-from peers import kiss_slam_peer, map_closures_peer, peak_rss, read_into_page_cache, within_gate  # noqa: E402,F401 (within_gate: tests)
+from locnet.index import FingerprintIndex
+from locnet.inference import load_fingerprinter
+from locnet.representation import frame_representation
+from slam.benchmarks.harness import (
+    OdometryRun,
+    count_true_loops,
+    load_average,
+    mapping_loops,
+    odometry_only,
+    peak_rss,
+    read_into_page_cache,
+    simulated_log,
+    trajectory_figures,
+)
+from slam.benchmarks.peers import PEERS
+from slam.config import PipelineConfig, load_config, save_config
+from slam.datasets.base import SubsetLog
+from slam.map_io import load_prior_map
+from slam.mapping import MappingPipeline, MappingResult
+from slam.pose_graph import PoseGraph
+from slam.relocalization import PoseTracker, RelocalizationPipeline, Relocalizer, submap_source
+from slam.threads import frame_loop_threads
+from slam.types import LoopCandidate, inv, yaw_of
+from slam.verification import LoopVerifier
 
-from locnet.index import FingerprintIndex  # noqa: E402
-from locnet.inference import load_fingerprinter  # noqa: E402
-from locnet.representation import frame_representation  # noqa: E402
-from slam.config import PipelineConfig, load_config, save_config  # noqa: E402
-from slam.datasets.base import FrameRange, SubsetLog  # noqa: E402
-from slam.datasets.registry import open_drive_log  # noqa: E402
-from slam.map_io import load_prior_map  # noqa: E402
-from slam.mapping import MappingPipeline, MappingResult  # noqa: E402
-from slam.pose_graph import PoseGraph  # noqa: E402
-from slam.relocalization.pipeline import RelocalizationPipeline, Relocalizer, submap_source  # noqa: E402
-from slam.relocalization.tracking import PoseTracker  # noqa: E402
-from slam.sim import simulate_drive  # noqa: E402
-from slam.threads import frame_loop_threads  # noqa: E402
-from slam.types import LoopCandidate, inv, yaw_of  # noqa: E402
-from slam.verification import LoopVerifier  # noqa: E402
-
-OUTPUT = Path(__file__).resolve().parent / "output"
-LOGS = OUTPUT / "bench_logs"
+OUTPUT = Path("tools/output")  # the source tree's results folder, relative to the working directory
 SENSOR_PERIOD_MS = 100.0  # HDL-64 at 10 Hz
 
 
@@ -106,22 +109,6 @@ class Section:
 # --- measurement helpers ------------------------------------------------------------------------------------
 
 
-def load_average() -> str:
-    one, five, fifteen = os.getloadavg()
-    return f"load average {one:.1f} / {five:.1f} / {fifteen:.1f} (1/5/15 min) on {os.cpu_count()} cores"
-
-
-def _status_kib(field: str) -> int:
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith(field + ":"):
-            return int(line.split()[1])
-    raise RuntimeError(f"/proc/self/status has no {field}")
-
-
-def rss_mib() -> float:
-    return _status_kib("VmRSS") / 1024
-
-
 def timings_ms(fn: Callable, inputs) -> tuple[np.ndarray, list]:
     """Per-call wall time (ms) of fn over the inputs, and its results."""
     times, results = [], []
@@ -136,12 +123,10 @@ def median_p95(ms: np.ndarray) -> tuple[float, float]:
     return float(np.median(ms)), float(np.percentile(ms, 95))
 
 
-def cached_log(route: str, session: int, frames: str, config: PipelineConfig):
-    folder = LOGS / f"{route}_hdl64{f'_s{session}' if session else ''}_{frames.replace(':', '-')}"
-    if not folder.exists():
-        simulate_drive(route, "hdl64", session, folder, FrameRange.parse(frames), seed=0, progress=True)
-    read_into_page_cache(folder)  # every system below then reads it from memory, the baseline included
-    return open_drive_log(folder, config.data)
+def cached_log(logs: Path, route: str, session: int, frames: str, config: PipelineConfig):
+    log = simulated_log(logs, route, frames, config, session)
+    read_into_page_cache(log.path)  # every system below then reads it from memory, the baseline included
+    return log
 
 
 # --- 1. stages ----------------------------------------------------------------------------------------------
@@ -214,9 +199,8 @@ def tracking_ms(
 def stage_section(mode: Mode, config, fingerprinter, log, reloc_log, out_dir: Path) -> tuple[Section, Section, dict]:
     """Runs the per-stage timings and the end-to-end map / relocalize runs; returns both tables and the
     shared results (the mapping result is reused by the scaling and peer sections)."""
-    odometry_ms = []
-    kiss = odometry_only_timed(log, config, odometry_ms)
-    kiss_median, _ = median_p95(np.array(odometry_ms))
+    kiss = odometry_only(log, config)
+    kiss_median, _ = median_p95(kiss.frame_ms)
 
     images_ms, images = timings_ms(
         lambda frame: frame_representation(frame, fingerprinter.representation), (log[i] for i in range(len(log)))
@@ -235,8 +219,7 @@ def stage_section(mode: Mode, config, fingerprinter, log, reloc_log, out_dir: Pa
     isam_ms, isam_loop_ms = isam2_updates(keyframe_odometry, config)
 
     reloc_fingerprints = np.stack([fingerprinter(reloc_log[i]) for i in range(len(reloc_log))])
-    reloc_odometry, _ = odometry_only(reloc_log, config)
-    deltas = [np.eye(4)] + [inv(a) @ b for a, b in zip(reloc_odometry[:-1], reloc_odometry[1:])]
+    deltas = odometry_only(reloc_log, config).deltas
     query_ms, mcl_ms, relocalizer = mcl_and_query(prior, reloc_fingerprints, deltas, config)
     track_ms = tracking_ms(relocalizer, log, mapping.odometry_poses, mapping.poses[0], mode.tracking_frames, config)
 
@@ -255,7 +238,7 @@ def stage_section(mode: Mode, config, fingerprinter, log, reloc_log, out_dir: Pa
         f"kd-tree: the map's {len(prior)} keyframe fingerprints, k={config.reloc.top_k}. MCL: {config.reloc.particles} particles.",
     )
     rows = [
-        ("KISS-ICP frame (baseline)", "every frame", np.array(odometry_ms)),
+        ("KISS-ICP frame (baseline)", "every frame", kiss.frame_ms),
         ("representation (ring histograms)", "every keyframe / reloc frame", images_ms),
         (
             f"fingerprint inference (LocNet, {fingerprinter.dim}-d, 1 scan)",
@@ -290,9 +273,7 @@ def stage_section(mode: Mode, config, fingerprinter, log, reloc_log, out_dir: Pa
         note="Peak RSS: the process's high-water mark during the run alone (reset through /proc/self/clear_refs), "
         "including the Python runtime, torch and open3d already loaded.",
     )
-    end_to_end.add(
-        "KISS-ICP odometry alone (baseline)", len(log), f"{kiss['hz']:.1f}", f"{kiss['hz'] / 10:.2f}", "-", "-"
-    )
+    end_to_end.add("KISS-ICP odometry alone (baseline)", len(log), f"{kiss.hz:.1f}", f"{kiss.hz / 10:.2f}", "-", "-")
     end_to_end.add(
         "locnet-slam map (incl. saving the map)", mapping.frames, f"{mapping.hz:.1f}", f"{mapping.hz / 10:.2f}", f"{map_rss:.0f}",
         f"{len(mapping.keyframes)} keyframes, {mapping.loops_accepted}/{mapping.loops_proposed} loops accepted",
@@ -314,21 +295,6 @@ def stage_section(mode: Mode, config, fingerprinter, log, reloc_log, out_dir: Pa
             "reloc_fingerprints": reloc_fingerprints,
         },
     )
-
-
-def odometry_only_timed(log, config, per_frame_ms: list) -> dict:
-    """KISS-ICP odometry alone over the log (as bench_mapping.odometry_only), also collecting the per-frame
-    registration times; its Hz, like every system's here, includes reading the frames."""
-    from slam.odometry import Odometry
-
-    odometry = Odometry(config.odometry, config.data)
-    poses, started = [], time.perf_counter()
-    for i in range(len(log)):
-        frame = log[i]
-        registered = time.perf_counter()
-        poses.append(odometry.register_frame(frame))
-        per_frame_ms.append(1e3 * (time.perf_counter() - registered))
-    return {"poses": np.stack(poses), "hz": len(log) / (time.perf_counter() - started)}
 
 
 # --- 2. scaling ---------------------------------------------------------------------------------------------
@@ -387,20 +353,8 @@ def index_backends() -> tuple[dict[str, Callable], str]:
 
 
 def index_mib(index) -> float:
-    """Size of what the index holds (its serialized form): RSS growth misses C++ allocations."""
-    import pickle
-
-    if isinstance(index, FingerprintIndex):
-        if index.backend == "kdtree":
-            return len(pickle.dumps(index._tree, protocol=pickle.HIGHEST_PROTOCOL)) / 2**20
-        import faiss
-
-        return faiss.serialize_index(index._faiss).nbytes / 2**20
-    if isinstance(index, FaissIVF):
-        import faiss
-
-        return faiss.serialize_index(index.index).nbytes / 2**20
-    return index.fingerprints.nbytes / 2**20
+    """Size of the whole index object serialized (its data included): RSS growth misses C++ allocations."""
+    return len(pickle.dumps(index, protocol=pickle.HIGHEST_PROTOCOL)) / 2**20
 
 
 def _nearest(index, query: np.ndarray, k: int) -> np.ndarray:
@@ -485,40 +439,39 @@ def route_scaling(log, lengths, config, fingerprinter, full: MappingResult) -> S
 # --- 3. peers -----------------------------------------------------------------------------------------------
 
 
-def peers_section(log, mapping: MappingResult, kiss: dict) -> Section:
+def peers_section(log, mapping: MappingResult, kiss: OdometryRun) -> Section:
     section = Section(
         f"Peers on the same simulated drive ({len(log)} frames), ratios to locnet-slam",
-        ["system", "ATE RMSE m", "ATE / ours", "loops", "true loops (0.5 m, 2 deg)", "precision", "Hz", "Hz / ours"],
-        note="KISS-ICP: the same library through slam.odometry (deskew to the frame stamp). KISS-SLAM and MapClosures: "
-        "their own defaults and deskew. MapClosures detects closures only (no optimization): its ATE is its odometry's.",
-    )
+        ["system", "loader", "deskew", "ATE RMSE m", "ATE / ours", "loops", "true loops (0.5 m, 2 deg)", "Hz",
+         "Hz / ours"],
+        note="Fair protocol of slam.benchmarks.harness: every system reads the frames through locnet-slam's loader "
+        "with their per-point times and deskews with its own model; each pose is compared with the ground truth at "
+        "the instant it refers to (the stamp for locnet-slam, the sweep's last point for the KISS-ICP-based peers). "
+        "KISS-ICP baseline: the same library through slam.odometry. MapClosures detects closures only (no "
+        "optimization): its ATE is its odometry's.",
+    )  # fmt: skip
     ate, _ = trajectory_figures(log.gt_poses, mapping.poses)
-    true, accepted = loop_precision(log, mapping)
+    loops = mapping_loops(mapping)
     ours = {"ate": ate, "hz": mapping.hz}
 
-    def add(name, ate_m, loops, true_loops, hz):
-        precision = f"{true_loops / loops:.2f}" if loops else "-"
-        loops_cell = "-" if loops is None else loops
-        true_cell = "-" if true_loops is None else true_loops
+    def add(name, loader, deskew, ate_m, accepted, true, hz):
         section.add(
-            name,
-            f"{ate_m:.2f}",
-            f"{ate_m / ours['ate']:.2f}",
-            loops_cell,
-            true_cell,
-            precision,
-            f"{hz:.1f}",
-            f"{hz / ours['hz']:.2f}",
-        )
+            name, loader, deskew, f"{ate_m:.2f}", f"{ate_m / ours['ate']:.2f}", "-" if accepted is None else accepted,
+            "-" if true is None else true, f"{hz:.1f}", f"{hz / ours['hz']:.2f}",
+        )  # fmt: skip
 
-    add("locnet-slam (ours)", ate, accepted, true, mapping.hz)
-    add("KISS-ICP 1.3 odometry", trajectory_figures(log.gt_poses, kiss["poses"])[0], None, None, kiss["hz"])
-    for name, run in (("KISS-SLAM (defaults)", kiss_slam_peer), ("MapClosures (defaults)", map_closures_peer)):
-        peer = run(log)
+    own = ("locnet-slam's loader", "slam.odometry, per-point times")
+    add("locnet-slam (ours)", *own, ate, len(loops), count_true_loops(log.gt_poses, loops), mapping.hz)
+    add("KISS-ICP odometry via slam.odometry (baseline)", *own, trajectory_figures(log.gt_poses, kiss.poses)[0],
+        None, None, kiss.hz)  # fmt: skip
+    for name, runner in PEERS.items():
+        peer = runner(log)
         if isinstance(peer, str):
-            section.add(name, peer, "", "", "", "", "", "")
+            section.add(name, peer, *[""] * 7)
         else:
-            add(name, trajectory_figures(log.gt_poses, peer["poses"])[0], peer["loops"], peer["true"], peer["hz"])
+            accepted = None if peer.loops is None else len(peer.loops)
+            add(name, peer.loader, peer.deskew, trajectory_figures(peer.truth, peer.poses)[0], accepted,
+                peer.true_loops, peer.hz)  # fmt: skip
     return section
 
 
@@ -538,13 +491,14 @@ def write_report(out: Path, header: str, sections: list[Section]) -> None:
 def run(quick: bool = False, out: Path | None = None, console: Console | None = None) -> Path:
     mode = QUICK if quick else FULL
     out = Path(out) if out is not None else OUTPUT / ("bench_quick.md" if quick else "bench.md")
+    logs = out.parent / "bench_logs"
     console = console or Console()
     started = time.perf_counter()
     config = load_config()
     fingerprinter = load_fingerprinter(config.map.fingerprint_method, config.map.weights, config)
     console.print(f"[bold]locnet-slam bench ({mode.name})[/]: {load_average()}")
-    log = cached_log(mode.route, 0, mode.map_frames, config)
-    reloc_log = cached_log(mode.route, 1, mode.reloc_frames, config)
+    log = cached_log(logs, mode.route, 0, mode.map_frames, config)
+    reloc_log = cached_log(logs, mode.route, 1, mode.reloc_frames, config)
     sections = []
     with tempfile.TemporaryDirectory(prefix="locnet-bench-") as scratch:
         console.print("stages and end-to-end runs ...")
@@ -565,7 +519,7 @@ def run(quick: bool = False, out: Path | None = None, console: Console | None = 
     console.print(sections[-1].rich())
     header = (
         f"# locnet-slam bench ({mode.name})\n\nSimulated HDL-64 drive `{mode.route} {mode.map_frames}` (session 0, "
-        f"{len(log)} frames) and `{mode.reloc_frames}` (session 1) from tools/output/bench_logs; fingerprints "
+        f"{len(log)} frames) and `{mode.reloc_frames}` (session 1) from {logs}; fingerprints "
         f"{fingerprinter.method}; every pose, at the sensor's 10 Hz. Shared machine: {load_average()} at the end; all figures are wall time under that load. "
         f"Total bench time {time.perf_counter() - started:.0f} s.\n\nCommand: `locnet-slam bench{' --quick' if quick else ''}`"
     )
@@ -573,17 +527,3 @@ def run(quick: bool = False, out: Path | None = None, console: Console | None = 
     save_config(config, out.parent / f"{out.stem}_config")
     console.print(f"{load_average()}; wrote {out} in {time.perf_counter() - started:.0f} s")
     return out
-
-
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="short logs and index sizes up to 1e5 (~3 min cached)")
-    parser.add_argument(
-        "--out", type=Path, default=None, help="Markdown report (default tools/output/bench[_quick].md)"
-    )
-    args = parser.parse_args(argv)
-    run(args.quick, args.out)
-
-
-if __name__ == "__main__":
-    main()

@@ -1,0 +1,207 @@
+"""What every benchmark shares: simulated logs, page-cache warm-up, memory, the odometry-only baseline, the
+true-loop gate, the ground truth at a given instant of a sweep, and trajectory figures.
+
+Fair protocol for the peers (``slam.benchmarks.peers``; every side-by-side table states it per row):
+
+- **Same geometry.** Every system reads the frames through locnet-slam's own loader (``open_drive_log``): the
+  same float32 points of the ``velodyne/*.bin`` files, cropped to the same ``data`` range. No peer goes
+  through KISS-ICP's ``kitti`` dataloader: it turns every point up by 0.205 deg to undo real KITTI's
+  elevation calibration error (``kiss_icp_pybind._correct_kitti_scan``), and simulated scans have no such
+  error, so it bends their world (a cone: 0.18 m at 50 m range).
+- **Same per-point times.** Each system gets the frame's per-point ``times`` (seconds after the frame's
+  stamp, ``fields/*.npz``) and deskews with them, each with its own deskew: locnet-slam with
+  ``slam.odometry``, the peers with KISS-ICP's. KISS-ICP's generic loader reads ``.bin`` scans without times,
+  so through the peers' own command lines they would not deskew at all.
+- **Each pose compared at its own instant.** locnet-slam's poses refer to the frame's stamp (the instant the
+  ground truth is given for). KISS-ICP normalises the times over the sweep and expresses the deskewed scan,
+  hence its pose, at the sweep's last point: ``stamp + max(times)``, ~0.1 s (1 m at 10 m/s) later. Every
+  peer builds on KISS-ICP, so its poses are compared with the ground truth at that instant
+  (``ground_truth_at``, the simulator's constant-velocity motion within a frame), and its loops with the
+  ground-truth relative pose of their anchor frames at those instants.
+- **Their own pipelines, their defaults.** Each peer runs its own pipeline's frame loop with its default
+  configuration (``peers`` says which). Hz: frames per second of wall time of the whole frame loop, reading
+  the frames included, as for locnet-slam's pipelines; CPU Hz: frames per second of the process's CPU time.
+  The log is read into the page cache before each system runs, so that none pays the disk alone.
+
+A loop is true when its relative pose is within ``TRUE_LOOP_M`` and ``TRUE_LOOP_DEG`` of the ground truth's.
+"""
+
+from __future__ import annotations
+
+import gc
+import multiprocessing
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from slam.config import PipelineConfig
+from slam.datasets import DriveLog, FrameRange, open_drive_log
+from slam.mapping import MappingResult
+from slam.metrics import absolute_trajectory_error, kitti_drift
+from slam.odometry import Odometry, scaled_motion
+from slam.sim import simulate_drive
+from slam.threads import frame_loop_threads
+from slam.types import inv, pose_error
+
+TRUE_LOOP_M, TRUE_LOOP_DEG = 0.5, 2.0
+
+# A loop as the benchmarks judge it: frame a, frame b, and the estimated a_T_b.
+FrameLoop = tuple[int, int, np.ndarray]
+
+
+# --- the machine ---------------------------------------------------------------------------------------------
+
+
+def load_average() -> str:
+    one, five, fifteen = os.getloadavg()
+    return f"load average {one:.1f} / {five:.1f} / {fifteen:.1f} (1/5/15 min) on {os.cpu_count()} cores"
+
+
+def _status_mib(field: str) -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1]) / 1024  # kB
+    raise RuntimeError(f"/proc/self/status has no {field}")
+
+
+def rss_mib() -> float:
+    """The process's resident set size now, MiB."""
+    return _status_mib("VmRSS")
+
+
+def peak_rss_mib() -> float:
+    """The process's resident high-water mark, MiB (exact, unlike getrusage, which can lag VmRSS)."""
+    return _status_mib("VmHWM")
+
+
+def peak_rss(fn: Callable, *args, **kwargs):
+    """(fn's result, peak RSS in MiB while it ran): Linux resets the high-water mark on clear_refs 5."""
+    gc.collect()
+    Path("/proc/self/clear_refs").write_text("5")
+    result = fn(*args, **kwargs)
+    return result, peak_rss_mib()
+
+
+def read_into_page_cache(folder: Path | str) -> None:
+    """Reads every file under ``folder`` once: timings then exclude disk latency, as a live sensor would."""
+    for path in sorted(Path(folder).rglob("*")):
+        if path.is_file():
+            with path.open("rb") as handle:
+                while handle.read(1 << 24):
+                    pass
+
+
+# --- simulated logs ------------------------------------------------------------------------------------------
+
+
+def log_folder(logs: Path, route: str, frames: str, session: int = 0, sensor: str = "hdl64") -> Path:
+    return Path(logs) / f"{route}_{sensor}_s{session}_{frames.replace(':', '-')}"
+
+
+def simulated_log(
+    logs: Path,
+    route: str,
+    frames: str,
+    config: PipelineConfig,
+    session: int = 0,
+    sensor: str = "hdl64",
+    isolate: bool = False,
+) -> DriveLog:
+    """The simulated drive ``route`` ``frames`` (A:B:STEP) of ``session`` (seed 0), simulated into ``logs`` on
+    first use and reused after. ``isolate``: simulate in a child process, so that the simulator's world meshes
+    stay out of this process's memory (memory benchmarks)."""
+    folder = log_folder(logs, route, frames, session, sensor)
+    if not folder.exists():
+        print(f"simulating {route} {frames} (session {session}, {sensor}) into {folder} ...", flush=True)
+        args, kwargs = (route, sensor, session, folder, FrameRange.parse(frames)), {"seed": 0, "progress": False}
+        if isolate:
+            child = multiprocessing.get_context("spawn").Process(target=simulate_drive, args=args, kwargs=kwargs)
+            child.start()
+            child.join()
+            if child.exitcode != 0:
+                raise RuntimeError(f"simulating {folder} failed (exit code {child.exitcode})")
+        else:
+            simulate_drive(*args, **kwargs)
+    return open_drive_log(folder, config.data)
+
+
+# --- the odometry-only baseline ------------------------------------------------------------------------------
+
+
+@dataclass
+class OdometryRun:
+    poses: np.ndarray  # (N, 4, 4) at the frames' stamps, the first at the identity
+    deltas: np.ndarray  # (N, 4, 4) motion from the previous frame (the identity for the first)
+    seconds: float  # wall time of the loop, reading the frames included
+    frame_ms: np.ndarray  # (N,) wall time of each registration alone
+
+    @property
+    def hz(self) -> float:
+        return len(self.poses) / self.seconds
+
+
+def odometry_only(log, config: PipelineConfig) -> OdometryRun:
+    """KISS-ICP odometry alone, as the pipelines run it (``slam.odometry``, deskewed to the stamp) and under the
+    same thread limits: the baseline every benchmark measures against. ``log``: a drive log or a list of frames."""
+    odometry = Odometry(config.odometry, config.data)
+    poses, deltas, frame_ms = [], [], []
+    started = time.perf_counter()
+    with frame_loop_threads():
+        for i in range(len(log)):
+            frame = log[i]
+            registered = time.perf_counter()
+            poses.append(odometry.register_frame(frame))
+            frame_ms.append(1e3 * (time.perf_counter() - registered))
+            deltas.append(odometry.last_delta)
+    return OdometryRun(np.stack(poses), np.stack(deltas), time.perf_counter() - started, np.array(frame_ms))
+
+
+# --- ground truth --------------------------------------------------------------------------------------------
+
+
+def ground_truth_at(gt: np.ndarray, stamps: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """The ground-truth poses at ``stamps[i] + offsets[i]``: frame i's pose moved by that share of the motion to
+    frame i + 1 at constant velocity, as the simulator moves the sensor during a sweep (the last frame continues
+    its predecessor's motion, as the simulator's last scan does)."""
+    gt, stamps, offsets = np.asarray(gt, float), np.asarray(stamps, float), np.asarray(offsets, float)
+    if len(gt) < 2:
+        raise ValueError("the ground truth at an instant needs at least two frames")
+    out = np.empty_like(gt)
+    for i in range(len(gt)):
+        j = min(i, len(gt) - 2)  # the motion frame j -> j + 1
+        share = offsets[i] / (stamps[j + 1] - stamps[j])
+        out[i] = gt[i] @ scaled_motion(inv(gt[j]) @ gt[j + 1], share)
+    return out
+
+
+def loop_error(truth: np.ndarray, loop: FrameLoop) -> tuple[float, float]:
+    """Translation (m) and rotation (deg) of a loop's a_T_b against the ground truth's inv(truth[a]) @ truth[b]."""
+    a, b, a_T_b = loop
+    translation, rotation = pose_error(inv(truth[a]) @ truth[b], a_T_b)
+    return translation, float(np.degrees(rotation))
+
+
+def is_true_loop(truth: np.ndarray, loop: FrameLoop) -> bool:
+    translation, rotation = loop_error(truth, loop)
+    return translation <= TRUE_LOOP_M and rotation <= TRUE_LOOP_DEG
+
+
+def count_true_loops(truth: np.ndarray, loops: list[FrameLoop]) -> int:
+    return sum(is_true_loop(truth, loop) for loop in loops)
+
+
+def mapping_loops(result: MappingResult) -> list[FrameLoop]:
+    """The mapping pipeline's accepted loops as frame pairs: (match frame, query frame, match_T_query)."""
+    frame = {keyframe.id: keyframe.frame_index for keyframe in result.keyframes}
+    return [(frame[lc.match], frame[lc.query], lc.match_T_query) for lc in result.loops if lc.accepted]
+
+
+def trajectory_figures(truth: np.ndarray, poses: np.ndarray) -> tuple[float, float | None]:
+    """ATE RMSE (m, after SE(3) alignment) and KITTI drift (%, None below 100 m) of ``poses`` against ``truth``."""
+    truth = inv(truth[0]) @ truth
+    drift = kitti_drift(truth, poses)
+    return absolute_trajectory_error(truth, poses).rmse, None if drift is None else drift.translation_percent
