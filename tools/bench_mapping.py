@@ -54,7 +54,7 @@ from slam.benchmarks.harness import (
     simulated_log,
     trajectory_figures,
 )
-from slam.benchmarks.peers import PEERS
+from slam.benchmarks.peers import PEERS, installed_versions
 from slam.config import load_config
 from slam.mapping import MappingPipeline
 
@@ -73,9 +73,9 @@ SYSTEMS = ("locnet-slam", "odometry-only", "kiss-icp", "kiss-slam", "map-closure
 NAMES = {
     "locnet-slam": "locnet-slam (ours)",
     "odometry-only": "locnet-slam odometry alone (slam.odometry: KISS-ICP + deskew to the stamp)",
-    "kiss-icp": "KISS-ICP 1.3 (its pipeline, defaults)",
-    "kiss-slam": "KISS-SLAM 0.0.2 (its pipeline, defaults)",
-    "map-closures": "MapClosures 2.2 (its pipeline, defaults)",
+    "kiss-icp": "KISS-ICP (its pipeline, defaults)",
+    "kiss-slam": "KISS-SLAM (its pipeline, defaults)",
+    "map-closures": "MapClosures (its pipeline, defaults)",
 }
 OWN_INPUT = {"loader": "locnet-slam's loader (.bin as written)", "deskew": "slam.odometry, per-point times"}
 REVISIT_RADIUS, REVISIT_SECONDS = 3.0, 30.0
@@ -123,6 +123,10 @@ def run_system(system: str, log, config, fingerprinter) -> dict:
     }
 
 
+def peers_installed() -> str:
+    return ", ".join(f"{name} {version}" for name, version in installed_versions().items())
+
+
 def _cell(value, fmt: str) -> str:
     return "-" if value is None else format(value, fmt)
 
@@ -143,7 +147,7 @@ def markdown(rows: dict, routes: list[str], command: str) -> str:
         "peak RSS is the process's high-water mark while the system ran (it includes the ~1 GB of libraries loaded "
         "before). Shared 2-core machine: the 1-min load average at the start of each run is shown.",
         "",
-        f"Command: `{command}`",
+        f"Command: `{command}`. Peers as installed when the table was written: {peers_installed()}.",
         "",
         "| route | frames | revisit frames (GT) | system | loader | deskew | ATE RMSE m | KITTI drift % | loops accepted "
         "| true loops | Hz | CPU Hz | peak RSS MiB | load | when |",

@@ -17,6 +17,7 @@ are optional dependencies (``pip install 'locnet-slam[peers]'``); a runner retur
 from __future__ import annotations
 
 import contextlib
+import importlib.metadata
 import io
 import os
 import resource
@@ -214,6 +215,17 @@ def command_line(system: str, log, loader: str, workdir: Path) -> PeerRun | str:
     cpu = after.ru_utime + after.ru_stime - children.ru_utime - children.ru_stime
     truth = log.gt_poses
     return PeerRun(system, f"its `{loader}` loader", "none (no per-point times)", poses, truth, seconds, cpu, None)
+
+
+def installed_versions() -> dict[str, str]:
+    """The installed version of each peer's package (its distribution is named as its system here)."""
+    versions = {}
+    for system in PEERS:
+        try:
+            versions[system] = importlib.metadata.version(system)
+        except importlib.metadata.PackageNotFoundError:
+            versions[system] = "not installed"
+    return versions
 
 
 PEERS: dict[str, Callable] = {"kiss-icp": kiss_icp, "kiss-slam": kiss_slam, "map-closures": map_closures}

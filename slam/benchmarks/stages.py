@@ -76,7 +76,7 @@ class Mode:
 
 
 # The whole town at the full 10 Hz rate (1617 frames, 1.6 km): revisits in both directions. Every pose, because
-# the peers deskew with their own constant-velocity model, which a frame-thinned log breaks (tools/peers.py).
+# the peers deskew with their own constant-velocity model, which a frame-thinned log breaks (slam.benchmarks.peers).
 FULL = Mode("full", "town", "0:1617", "0:200", (400, 800, 1617), (10**3, 10**4, 10**5, 10**6), 12, 60)
 QUICK = Mode("quick", "town", "0:240", "0:60", (80, 160, 240), (10**3, 10**4, 10**5), 3, 15)
 
@@ -169,7 +169,7 @@ def isam2_updates(
     return np.array(plain), np.array(with_loop)
 
 
-def mcl_and_query(prior, reloc_fingerprints: np.ndarray, deltas: list, config: PipelineConfig):
+def mcl_and_query(prior, reloc_fingerprints: np.ndarray, deltas: np.ndarray, config: PipelineConfig):
     """Per-frame times (ms) of the kd-tree match and of the MCL update (predict + weight + resample)."""
     # The keyframe submaps as ICP targets, as `relocalize` uses them.
     relocalizer = Relocalizer(
