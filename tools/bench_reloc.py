@@ -62,7 +62,7 @@ def table_row(route: str, label: str, frames: str, k: int, summaries: list[dict]
     success20 = np.mean([_success(s) and s["distance_to_convergence_m"] <= 20.0 for s in summaries])
     fine = np.mean([s["map_consistent_share_below_0.1m_0.2deg"] for s in done]) if done else np.nan
     fine_3d = np.mean([s["map_consistent_share_below_0.1m_0.2deg_3d"] for s in done]) if done else np.nan
-    mcl = np.nanmean([s["mcl_ms_per_frame"] for s in summaries])
+    searched = [s["mcl_ms_per_frame"] for s in summaries if np.isfinite(s["mcl_ms_per_frame"])]  # nan: no search
     n = sum(s["frames"] for s in summaries)
     return {
         "route": route, "frames": frames, "starts": len(summaries), "variant": label, "top-k": k,
@@ -71,7 +71,7 @@ def table_row(route: str, label: str, frames: str, k: int, summaries: list[dict]
         "median / p95 (s)": f"{np.median(times):.1f} / {np.percentile(times, 95):.1f}",
         "tracking < 0.1 m & 0.2 deg heading": f"{100 * fine:.1f} %",
         "... & 0.2 deg 3-D rotation": f"{100 * fine_3d:.1f} %",
-        "MCL ms/frame": f"{mcl:.2f} ({config.reloc.particles} particles)",
+        "MCL ms/frame": f"{np.mean(searched):.2f} ({config.reloc.particles} particles)" if searched else "-",
         "Hz (whole pipeline)": f"{n / seconds:.1f}",
     }  # fmt: skip
 
