@@ -47,6 +47,7 @@ from scipy.spatial import cKDTree
 from locnet.inference import load_fingerprinter
 from slam.benchmarks.harness import (
     count_true_loops,
+    loop_error,
     mapping_loops,
     odometry_only,
     peak_rss,
@@ -88,6 +89,11 @@ def revisit_frames(gt: np.ndarray, period: float = 0.1) -> int:
     return len(np.unique(later))
 
 
+def loop_errors(truth, loops) -> list[list[float]]:
+    """Each accepted loop's (m, deg) off the ground truth: how far the false ones miss the gate."""
+    return [[round(v, 3) for v in loop_error(truth, loop)] for loop in loops]
+
+
 def run_system(system: str, log, config, fingerprinter) -> dict:
     """One system on the log: the figures of one table row (JSON-serialisable)."""
     read_into_page_cache(log.path)
@@ -97,7 +103,7 @@ def run_system(system: str, log, config, fingerprinter) -> dict:
         result, rss = peak_rss(MappingPipeline(log, config, fingerprinter).run)
         loops = mapping_loops(result)
         poses, hz = result.poses, result.hz
-        row |= {"loops": len(loops), "true": count_true_loops(truth, loops)}
+        row |= {"loops": len(loops), "true": count_true_loops(truth, loops), "loop_errors": loop_errors(truth, loops)}
     elif system == "odometry-only":
         run, rss = peak_rss(odometry_only, log, config)
         poses, hz = run.poses, run.hz
@@ -109,6 +115,7 @@ def run_system(system: str, log, config, fingerprinter) -> dict:
         poses, hz, truth = peer.poses, peer.hz, peer.truth
         row = {"loader": peer.loader, "deskew": peer.deskew}
         row |= {"loops": None if peer.loops is None else len(peer.loops), "true": peer.true_loops}
+        row |= {} if peer.loops is None else {"loop_errors": loop_errors(truth, peer.loops)}
     cpu_hz = len(log) / (time.process_time() - cpu)
     ate, drift = trajectory_figures(truth, poses)
     return {
