@@ -46,6 +46,8 @@ from scipy.spatial import cKDTree
 
 from locnet.inference import load_fingerprinter
 from slam.benchmarks.harness import (
+    TRUE_LOOP_DEG,
+    TRUE_LOOP_M,
     count_true_loops,
     loop_error,
     mapping_loops,
@@ -176,8 +178,21 @@ def markdown(rows: dict, routes: list[str], command: str) -> str:
                     f"{_cell(r['loops'], 'd')} | {_cell(r['true'], 'd')} | {r['hz']:.1f} | {r['cpu_hz']:.1f} | "
                     f"{r['peak_rss_mib']:.0f} | {r['load']:.1f} | {r['when']} |"
                 )
+    lines += ["", "## Loops outside the gate (m, deg off the ground-truth relative pose)", ""] + false_loops(
+        rows, routes
+    )
     lines += ["", "## Done-criteria of the mapping issue, checked against the table", ""] + criteria(rows, routes)
     return "\n".join(lines) + "\n"
+
+
+def false_loops(rows: dict, routes: list[str]) -> list[str]:
+    out = []
+    for route in routes:
+        for system, r in rows.get(route, {}).get("systems", {}).items():
+            missed = [e for e in r.get("loop_errors", []) if e[0] > TRUE_LOOP_M or e[1] > TRUE_LOOP_DEG]
+            if missed:
+                out.append(f"- {route}, {NAMES[system]}: " + ", ".join(f"{t:.2f} m / {d:.1f} deg" for t, d in missed))
+    return out or ["- none among the rows that record loop errors"]
 
 
 def criteria(rows: dict, routes: list[str]) -> list[str]:
