@@ -140,7 +140,11 @@ def _cell(value, fmt: str) -> str:
     return "-" if value is None else format(value, fmt)
 
 
-def markdown(rows: dict, routes: list[str], command: str) -> str:
+def _rows(rows: dict, routes: list[str]) -> list[dict]:
+    return [r for route in routes for r in rows.get(route, {}).get("systems", {}).values()]
+
+
+def markdown(rows: dict, routes: list[str]) -> str:
     lines = [
         "# Mapping side by side (simulated scans on real trajectories)",
         "",
@@ -156,7 +160,9 @@ def markdown(rows: dict, routes: list[str], command: str) -> str:
         "peak RSS is the process's high-water mark while the system ran (it includes the ~1 GB of libraries loaded "
         "before). Shared 2-core machine: the 1-min load average at the start of each run is shown.",
         "",
-        f"Command: `{command}`. Peers as installed when the table was written: {peers_installed()}.",
+        "Commands (each row's is kept with its cached figures): "
+        + ", ".join(f"`{c}`" for c in dict.fromkeys(r.get("command", "?") for r in _rows(rows, routes)))
+        + f". Peers as installed when the table was written: {peers_installed()}.",
         "",
         "| route | frames | revisit frames (GT) | system | loader | deskew | ATE RMSE m | KITTI drift % | loops accepted "
         "| true loops | Hz | CPU Hz | peak RSS MiB | load | when |",
@@ -251,11 +257,11 @@ def main() -> None:
             if system in info["systems"] and system not in args.rerun:
                 continue
             print(f"{route}: {system} ...", flush=True)
-            info["systems"][system] = run_system(system, log, config, fingerprinter)
+            info["systems"][system] = run_system(system, log, config, fingerprinter) | {"command": command}
             print(f"{route}: {system}: {info['systems'][system]}", flush=True)
             cached[route].write_text(json.dumps(info, indent=1))
-            args.out.write_text(markdown(rows, shown, command))
-    args.out.write_text(markdown(rows, shown, command))
+            args.out.write_text(markdown(rows, shown))
+    args.out.write_text(markdown(rows, shown))
     print(args.out.read_text())
 
 
