@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from slam.benchmarks import harness, peers, stages
 from slam.config import PipelineConfig, load_config
 from slam.mapping import MappingResult
-from slam.relocalization.pipeline import CONVERGED, SEARCHING, TRACKING, RelocResult, summarize
+from slam.relocalization import CONVERGED, SEARCHING, TRACKING, RelocResult, summarize
 from slam.types import Keyframe, LoopClosure, inv, se2_to_se3
 
 

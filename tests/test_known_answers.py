@@ -15,7 +15,7 @@ from locnet.metrics import candidate_pairs, pair_curve, precision_recall
 from slam.config import LoopConfig
 from slam.loop_closure import LoopDetector
 from slam.relocalization import ground_truth_in_map_frame
-from slam.relocalization.pipeline import map_consistent_ground_truth
+from slam.sim.truth import map_consistent_ground_truth
 from slam.types import se2_to_se3
 
 
