@@ -7,6 +7,7 @@ data:
   frame_period: 0.1
 sim:
   route: town
+  world: town
   sensor: hdl64
   session: 0
   seed: 0
@@ -20,6 +21,11 @@ odometry:
   deskew: true
   stamp_gap_factor: 1.5
   min_horizontal_constraint: 0.02
+  max_speed: 50.0
+  max_acceleration: 50.0
+  max_rotation_rate_deg: 180.0
+  match_distance: 1.0
+  max_unmatched_fraction: 0.5
 keyframes:
   distance: 3.0
   rotation_deg: 15.0
@@ -90,27 +96,42 @@ map:
   weights: null
 reloc:
   particles: 2000
-  top_k: 3
+  top_k: 1
   observation_sigma: 3.0
   motion_sigma_t: 0.1
   motion_sigma_yaw_deg: 1.0
   initial_sigma: 3.0
-  outlier_likelihood: 0.05
+  outlier_likelihood: 0.01
   resample_ess: 0.5
   injection_share: 0.25
   min_consistency: 0.02
   max_fingerprint_distance: null
   fingerprint_gate_factor: 2.0
+  mode_radius: 8.0
+  converged_weight: 0.8
   converged_spread: 2.0
   converged_yaw_spread_deg: 10.0
   min_frames: 5
+  heading_search: true
+  heading_spread: 8.0
+  heading_min_frames: 1
+  heading_steps: 36
+  heading_hypotheses: 3
+  heading_samples: 2000
+  heading_radius: 2.0
+  heading_min_fitness: 0.45
+  heading_margin: 1.5
   icp_voxel: 0.5
   icp_max_correspondence: 1.0
   icp_max_rmse: 0.4
   local_map_radius: 60.0
   local_map_keyframes: 8
+  track_voxel: 1.0
+  icp_relative_change: 0.0001
   track_min_fitness: 0.5
   track_max_jump: 1.0
+  track_fine_correspondence: 0.3
+  track_sharpen_iterations: 5
   failures_to_lost: 3
   max_odometry_step: 5.0
   seed: 0
@@ -146,3 +167,6 @@ eval:
   - esf
   cross_session_sensor: vlp16
   localization_p: 3.0
+  worlds:
+  - town
+  - heldout
