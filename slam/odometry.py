@@ -119,7 +119,6 @@ class RegistrationRescue:
         self.guesses: dict[str, np.ndarray] = {}  # name -> world pose: this frame's other initial guesses
         self.unmatched = 0.0  # this frame's fit, as returned
         self.rescue: tuple[str, float] | None = None  # this frame's winning guess and the fit it replaced
-        self.retried = 0  # frames registered more than once
 
     def align_points_to_map(
         self,
@@ -141,7 +140,6 @@ class RegistrationRescue:
         self.unmatched = self.previous.fraction(points, pose)
         if self.unmatched <= self.config.rescue_unmatched_fraction:
             return pose
-        self.retried += 1
         config = self.config
         yaws = [k * config.rescue_yaw_step_deg for k in range(1, config.rescue_yaw_steps + 1)]
         guesses = {
