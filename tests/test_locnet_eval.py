@@ -1,7 +1,5 @@
 """The evaluation's simulated KITTI drives: a place revisited later must look the same (02 and 08 did not)."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -13,10 +11,6 @@ from slam.sim.simulate import DriveSimulator
 from slam.sim.world import World
 from slam.types import transform_points
 
-KITTI = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti"
-needs_kitti = pytest.mark.skipif(
-    not (KITTI / "poses" / "02.txt").is_file(), reason=f"shared KITTI poses not found at {KITTI}"
-)
 # Noise-free and coarse: the test compares geometry, and keeps raycasting cheap.
 SENSOR = SensorProfile("test32", tuple(np.linspace(2.0, -24.9, 32)), azimuth_steps=720, max_range=60.0,
                        range_noise=0.0, dropout=0.0, faint_dropout=0.0)  # fmt: skip
@@ -40,9 +34,9 @@ def test_consistent_heights_closes_a_drifting_loop():
     assert climb.max() < 0.02
 
 
-@needs_kitti
 @pytest.mark.parametrize("route, first, later", [("kitti02", 926, 4197), ("kitti08", 109, 1784)])
-def test_a_revisit_sees_the_same_world(route, first, later):
+def test_a_revisit_sees_the_same_world(route, first, later, shared_file):
+    shared_file(f"kitti/poses/{route.removeprefix('kitti')}.txt")
     # GPS/INS heights of these passes differ by 4.4 m (02) and 5.1 m (08); 08's is a reverse revisit.
     poses = load_route(route).poses
     assert np.linalg.norm(poses[first, :3, 3] - poses[later, :3, 3]) < 1.5
@@ -74,8 +68,8 @@ def test_bounded_grade_takes_out_a_climb_made_while_standing():
     assert bounded_grade(hill) is hill  # nothing to take out: the very same poses
 
 
-@needs_kitti
-def test_the_kitti08_start_is_a_road_not_a_wall():
+def test_the_kitti08_start_is_a_road_not_a_wall(shared_file):
+    shared_file("kitti/poses/08.txt")
     # KITTI 08's GT climbs 1.8 m/s for 7 s whatever the speed: raw, the road rose 4.4 m while the car rolled 1.3 m.
     poses = load_route("kitti08").poses
     frame = DriveSimulator(poses[:60], SENSOR).scan(40)

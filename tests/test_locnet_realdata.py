@@ -1,27 +1,20 @@
 """Shipped LocNet weights on real KITTI scans: consecutive scans have closer fingerprints than far-apart ones."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from locnet.inference import DEFAULT_WEIGHTS, load_fingerprinter
 
-KITTI = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti" / "sequences" / "00" / "velodyne"
-
 
 @pytest.fixture(scope="module")
-def fingerprints():
-    if not KITTI.is_dir():
-        pytest.skip(f"real KITTI scans not found under {KITTI}")
-    if not DEFAULT_WEIGHTS.is_file():
-        pytest.skip(f"shipped weights {DEFAULT_WEIGHTS} not built yet (tools/train_weights.sh)")
+def fingerprints(shared_file):
+    scans = shared_file("kitti/sequences/00/velodyne")
     from slam.datasets.rings import recover_rings
 
     fingerprinter = load_fingerprinter("locnet")
     out = {}
     for frame_id in (0, 1, 94, 95, 198, 199):
-        points = np.fromfile(KITTI / f"{frame_id:06d}.bin", dtype=np.float32).reshape(-1, 4)[:, :3].astype(np.float64)
+        points = np.fromfile(scans / f"{frame_id:06d}.bin", dtype=np.float32).reshape(-1, 4)[:, :3].astype(np.float64)
         out[frame_id] = fingerprinter(points, recover_rings(points, expected_rings=64)[0])
     return out
 
@@ -35,8 +28,6 @@ def test_shipped_weights_separate_near_and_far_real_scans(fingerprints):
 
 
 def test_shipped_weights_metadata():
-    if not DEFAULT_WEIGHTS.is_file():
-        pytest.skip(f"shipped weights {DEFAULT_WEIGHTS} not built yet (tools/train_weights.sh)")
     fingerprinter = load_fingerprinter("locnet")
     assert fingerprinter.dim == 20 and fingerprinter.suggested_threshold > 0
     assert len(DEFAULT_WEIGHTS.read_bytes()) < 5e6

@@ -11,8 +11,6 @@ from locnet.representation import ring_histograms
 from slam.fingerprints import frame_representation
 from slam.types import DataError, Frame
 
-KITTI = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti" / "sequences" / "00" / "velodyne"
-
 
 def circle(radius: float, count: int, z: float = 0.0) -> np.ndarray:
     angle = np.linspace(0, 2 * np.pi, count, endpoint=False)
@@ -57,10 +55,7 @@ def test_frame_without_ring_is_bad_input():
         ring_histograms(np.zeros((10, 3)), None)
 
 
-def read_kitti(name: str):
-    path = KITTI / f"{name}.bin"
-    if not path.is_file():
-        pytest.skip(f"real KITTI scans not found under {KITTI}")
+def read_kitti(path: Path):
     from slam.datasets.rings import recover_rings
 
     points = np.fromfile(path, dtype=np.float32).reshape(-1, 4)[:, :3].astype(np.float64)
@@ -69,12 +64,12 @@ def read_kitti(name: str):
 
 
 @pytest.fixture(scope="module")
-def kitti_scan():
-    return read_kitti("000000")
+def kitti_scan(shared_file):
+    return read_kitti(shared_file("kitti/sequences/00/velodyne/000000.bin"))
 
 
 @pytest.mark.shared_data
-def test_yaw_rotation_barely_changes_real_kitti_image(kitti_scan):
+def test_yaw_rotation_barely_changes_real_kitti_image(kitti_scan, shared_file):
     points, ring, n_rings = kitti_scan
     assert n_rings == 64
     image = ring_histograms(points, ring)
@@ -86,5 +81,5 @@ def test_yaw_rotation_barely_changes_real_kitti_image(kitti_scan):
         change = np.abs(ring_histograms(rotated, ring) - image).sum() / image.sum()
         assert change < 1e-3, f"yaw {yaw:.2f}: relative L1 change {change:.2e}"
     # for scale: the next real scan (~0.8 m further) changes the image far more than any rotation
-    next_points, next_ring, _ = read_kitti("000001")
+    next_points, next_ring, _ = read_kitti(shared_file("kitti/sequences/00/velodyne/000001.bin"))
     assert np.abs(ring_histograms(next_points, next_ring) - image).sum() / image.sum() > 0.05

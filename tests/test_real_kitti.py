@@ -1,7 +1,5 @@
 """Real KITTI ground truth through our loader: the relative pose 94 -> 95 aligns scan 95 onto scan 94."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -9,14 +7,11 @@ from scipy.spatial import cKDTree
 from slam.datasets import open_drive_log
 from slam.types import inv, transform_points
 
-KITTI = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti"
-
 
 @pytest.fixture(scope="module")
-def kitti():
-    if not (KITTI / "sequences/00/velodyne/000094.bin").exists():
-        pytest.skip(f"real KITTI scans not found under {KITTI}")
-    return open_drive_log(KITTI)
+def kitti(shared_file):
+    shared_file("kitti/sequences/00/velodyne/000094.bin")
+    return open_drive_log(shared_file("kitti"))
 
 
 def test_loader_sees_sparse_sequence(kitti):

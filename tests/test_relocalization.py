@@ -10,15 +10,11 @@ from slam.relocalization import CONVERGED, LOST, SEARCHING, TRACKING, Relocalize
 from slam.relocalization.tracking import MapRegistration, PoseTracker
 from slam.types import inv, pose_error, se2_to_se3, transform_points
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-SCAN = DATA / "kitti" / "sequences" / "00" / "velodyne" / "000000.bin"
-
 
 @pytest.fixture(scope="module")
-def kitti_scan() -> np.ndarray:
-    if not SCAN.is_file():
-        pytest.skip(f"shared KITTI scan not found at {SCAN}")
-    points = np.fromfile(SCAN, dtype=np.float32).reshape(-1, 4)[:, :3].astype(np.float64)
+def kitti_scan(shared_file) -> np.ndarray:
+    scan = shared_file("kitti/sequences/00/velodyne/000000.bin")
+    points = np.fromfile(scan, dtype=np.float32).reshape(-1, 4)[:, :3].astype(np.float64)
     keep = np.linalg.norm(points, axis=1) > 2.0
     return points[keep]
 

@@ -1,20 +1,10 @@
 """Ring recovery on real HDL-64 (KITTI, firing order) and HDL-32E (interleaved PCD) scans and synthetic rings."""
 
-from pathlib import Path
-
 import numpy as np
 import open3d as o3d
 import pytest
 
 from slam.datasets.rings import elevation, normalize_rings, recover_rings
-
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-
-
-def _need(path: Path) -> Path:
-    if not path.exists():
-        pytest.skip(f"shared data not found: {path}")
-    return path
 
 
 def _median_elevation(points, ring, n):
@@ -23,8 +13,8 @@ def _median_elevation(points, ring, n):
 
 
 @pytest.mark.parametrize("name", ["000000", "000095", "000199"])
-def test_kitti_hdl64_has_64_rings_top_first(name):
-    raw = np.fromfile(_need(DATA / "kitti/sequences/00/velodyne" / f"{name}.bin"), dtype=np.float32).reshape(-1, 4)
+def test_kitti_hdl64_has_64_rings_top_first(name, shared_file):
+    raw = np.fromfile(shared_file(f"kitti/sequences/00/velodyne/{name}.bin"), dtype=np.float32).reshape(-1, 4)
     points = raw[:, :3].astype(np.float64)
     ring, n = recover_rings(points)
     assert n == 64
@@ -34,8 +24,8 @@ def test_kitti_hdl64_has_64_rings_top_first(name):
 
 
 @pytest.mark.parametrize("name", ["251370668", "251371071"])
-def test_hdl32_has_32_rings(name):
-    cloud = o3d.t.io.read_point_cloud(str(_need(DATA / "hdl32" / f"{name}.pcd")))
+def test_hdl32_has_32_rings(name, shared_file):
+    cloud = o3d.t.io.read_point_cloud(str(shared_file(f"hdl32/{name}.pcd")))
     points = cloud.point.positions.numpy().astype(np.float64)
     points = points[np.linalg.norm(points, axis=1) > 0.5]
     ring, n = recover_rings(points)

@@ -12,9 +12,7 @@ from typer.testing import CliRunner
 from locnet.checkpoint import load_checkpoint, save_checkpoint
 from locnet.inference import DEFAULT_WEIGHTS
 from slam.cli import app
-from slam.datasets.base import FrameRange
 from slam.map_io import load_prior_map
-from slam.sim import simulate_drive
 
 FRAMES = 10
 BAD = 5  # the corrupt frame, in the middle of the log
@@ -23,9 +21,8 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def log(tmp_path_factory) -> Path:
-    return simulate_drive("town", "vlp16", 0, tmp_path_factory.mktemp("log") / "log", FrameRange.parse(f"0:{FRAMES}"),
-                          seed=0, progress=False)  # fmt: skip
+def log(simulated_log) -> Path:
+    return simulated_log(f"0:{FRAMES}")
 
 
 @pytest.fixture(scope="module")

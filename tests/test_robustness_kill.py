@@ -12,17 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from slam.datasets.base import FrameRange
 from slam.map_io import MANIFEST, load_prior_map
-from slam.sim import simulate_drive
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def log(tmp_path_factory) -> Path:
-    return simulate_drive("town", "vlp16", 0, tmp_path_factory.mktemp("log") / "log", FrameRange.parse("0:30"),
-                          seed=0, progress=False)  # fmt: skip
+def log(simulated_log) -> Path:
+    return simulated_log("0:36")
 
 
 @pytest.fixture(scope="module")

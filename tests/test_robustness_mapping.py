@@ -52,9 +52,8 @@ def test_identical_blocks_get_no_false_loop(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def town_log(tmp_path_factory) -> Path:
-    return simulate_drive("town", "vlp16", 0, tmp_path_factory.mktemp("log") / "log", FrameRange.parse("0:36"),
-                          seed=0, progress=False)  # fmt: skip
+def town_log(simulated_log) -> Path:
+    return simulated_log("0:36")
 
 
 def test_featureless_stretch_and_dropped_frames_are_reported(town_log, tmp_path):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,8 +14,6 @@ from slam.datasets.base import FrameRange
 from slam.sim import DriveSimulator, World, get_sensor, load_route, simulate_drive
 from slam.sim.world import SESSION_CLASSES, TILE, rectangle
 from slam.types import DataError
-
-KITTI_POSES = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti" / "poses" / "00.txt"
 
 
 @pytest.fixture(scope="module")
@@ -148,8 +145,8 @@ def test_failure_mid_run_leaves_no_output(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.skipif(not KITTI_POSES.is_file(), reason="shared KITTI poses not found at ../shared/data/kitti/poses")
-def test_kitti_route_is_the_lidar_trajectory():
+def test_kitti_route_is_the_lidar_trajectory(shared_file):
+    shared_file("kitti/poses/00.txt")
     route = load_route("kitti00")
     # Starts at the origin heading along x; pitched with the simulated road, not KITTI's attitude (road_attitude).
     assert len(route) == 4541 and np.allclose(route.poses[0, :3, 3], 0.0, atol=1e-6)
@@ -174,8 +171,8 @@ def test_a_building_across_the_street_is_refused_even_when_its_corners_clear_it(
     assert world._outline_clear_of_streets(beside, 2.5)
 
 
-@pytest.mark.skipif(not KITTI_POSES.is_file(), reason="shared KITTI poses not found at ../shared/data/kitti/poses")
-def test_no_building_or_wall_stands_on_the_kitti06_street():
+def test_no_building_or_wall_stands_on_the_kitti06_street(shared_file):
+    shared_file("kitti/poses/00.txt")
     # A building straddled the road near pose 616 and boxed the sensor in; the odometry lost track there.
     route = load_route("kitti06")
     world = World(route.poses)

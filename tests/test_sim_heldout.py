@@ -4,7 +4,6 @@ driving line, statistically unlike the training family, and selectable from the 
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import open3d as o3d
@@ -15,8 +14,6 @@ from typer.testing import CliRunner
 from slam.cli import app
 from slam.sim import DriveSimulator, HeldoutWorld, World, get_sensor, load_route, make_world
 from slam.sim.world import LABEL, LABELS, SESSION_CLASSES, TILE
-
-KITTI_POSES = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti" / "poses" / "00.txt"
 
 
 @pytest.fixture(scope="module")
@@ -110,8 +107,8 @@ def test_heldout_family_is_statistically_unlike_the_training_family(town):
     assert min(low["heldout", s] for s in (0, 1)) > max(low["town", s] for s in (0, 1)) + 0.05, low
 
 
-@pytest.mark.skipif(not KITTI_POSES.is_file(), reason="shared KITTI poses not found at ../shared/data/kitti/poses")
-def test_heldout_objects_never_block_the_driving_line_on_a_kitti_segment():
+def test_heldout_objects_never_block_the_driving_line_on_a_kitti_segment(shared_file):
+    shared_file("kitti/poses/00.txt")
     route = load_route("kitti00").poses[1650:2640]  # terraces, detached houses and industrial lots
     world = HeldoutWorld(route)
     # Rays along the route, 6 m ahead to where the car will be, at sensor height and 0.5 m above the road.

@@ -39,13 +39,8 @@ def test_tum_quaternion_order_is_xyzw(tmp_path):
     assert stamps[0] == 0.5
 
 
-def test_real_kitti_poses_read():
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti" / "poses" / "00.txt"
-    if not path.exists():
-        pytest.skip(f"shared data not found: {path}")
-    poses, stamps = read_trajectory(path)
+def test_real_kitti_poses_read(shared_file):
+    poses, stamps = read_trajectory(shared_file("kitti/poses/00.txt"))
     assert poses.shape == (4541, 4, 4) and stamps is None
 
 

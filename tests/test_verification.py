@@ -1,7 +1,5 @@
 """Loop verification on real KITTI HDL-64 scans: a known yaw/offset is recovered, a far pair is rejected."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -11,20 +9,20 @@ from slam.geometry import first_point_per_voxel
 from slam.types import LoopCandidate, inv, pose_error, se2_to_se3, transform_points
 from slam.verification import LoopVerifier
 
-KITTI = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti"
-SCANS = KITTI / "sequences" / "00" / "velodyne"
-
 pytestmark = pytest.mark.shared_data
 
 
-def submap(index: int) -> np.ndarray:
-    """One real scan prepared like a keyframe submap (range-cropped, voxelized)."""
-    path = SCANS / f"{index:06d}.bin"
-    if not path.is_file():
-        pytest.skip(f"shared KITTI scans not found at {SCANS} (see ../shared/data/README.md)")
-    points = read_bin(path)[:, :3].astype(np.float64)
-    config = KeyframeConfig()
-    return first_point_per_voxel(points[np.linalg.norm(points, axis=1) <= config.submap_max_range], config.submap_voxel)
+@pytest.fixture(scope="module")
+def submap(shared_file):
+    """``submap(index)``: one real scan prepared like a keyframe submap (range-cropped, voxelized)."""
+
+    def prepared(index: int) -> np.ndarray:
+        points = read_bin(shared_file(f"kitti/sequences/00/velodyne/{index:06d}.bin"))[:, :3].astype(np.float64)
+        config = KeyframeConfig()
+        within = np.linalg.norm(points, axis=1) <= config.submap_max_range
+        return first_point_per_voxel(points[within], config.submap_voxel)
+
+    return prepared
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +30,7 @@ def verifier() -> LoopVerifier:
     return LoopVerifier(VerificationConfig())
 
 
-def test_recovers_yaw_and_offset_of_a_rotated_copy(verifier):
+def test_recovers_yaw_and_offset_of_a_rotated_copy(verifier, submap):
     match = submap(0)
     truth = se2_to_se3(1.5, -0.8, np.radians(137.0))  # match_T_query: a revisit driving the other way
     query = transform_points(inv(truth), match)
@@ -45,12 +43,11 @@ def test_recovers_yaw_and_offset_of_a_rotated_copy(verifier):
 
 
 @pytest.mark.parametrize("match, query", [(94, 95), (198, 199)])
-def test_real_consecutive_scans_match_ground_truth(verifier, match, query):
+def test_real_consecutive_scans_match_ground_truth(verifier, submap, shared_file, match, query):
     # (Frames 0-5 are left out: there ICP and the ground truth disagree by ~17 % in scale, start-up quirk.)
     from slam.sim.routes import load_route
 
-    if not (KITTI / "poses" / "00.txt").is_file():
-        pytest.skip("shared KITTI poses not found")
+    shared_file("kitti/poses/00.txt")
     gt = load_route("kitti00").poses  # LiDAR poses from the real ground truth
     closure = verifier.verify(LoopCandidate(1, 0, 0.1), submap(query), submap(match), np.eye(4), travelled=50.0)
     assert closure.accepted, closure.reason
@@ -58,13 +55,13 @@ def test_real_consecutive_scans_match_ground_truth(verifier, match, query):
     assert translation < 0.05 and np.degrees(rotation) < 0.5
 
 
-def test_rejects_a_far_pair(verifier):
+def test_rejects_a_far_pair(verifier, submap):
     closure = verifier.verify(LoopCandidate(1, 0, 0.1), submap(198), submap(0), np.eye(4), travelled=200.0)
     assert not closure.accepted
     assert closure.fitness < VerificationConfig().min_fitness, closure.reason
 
 
-def test_rejects_what_odometry_rules_out(verifier):
+def test_rejects_what_odometry_rules_out(verifier, submap):
     match = submap(0)
     # A perfect geometric match that odometry places 40 m away after only 50 m of travel: a look-alike.
     closure = verifier.verify(LoopCandidate(1, 0, 0.1), match, match, se2_to_se3(40.0, 0, 0), travelled=50.0)
