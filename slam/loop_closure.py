@@ -25,13 +25,16 @@ from slam.types import Keyframe, LoopCandidate, LoopClosure
 from slam.verification import LoopVerifier, PreparedSubmap
 
 
+def candidate_threshold(config: LoopConfig, suggested_threshold: float | None = None) -> float:
+    """Fingerprints farther apart than this are no loop candidates (inf: no threshold, top-k only)."""
+    threshold = config.max_fingerprint_distance if config.max_fingerprint_distance is not None else suggested_threshold
+    return np.inf if threshold is None else float(threshold)
+
+
 class LoopDetector:
     def __init__(self, config: LoopConfig, suggested_threshold: float | None = None):
         self.config = config
-        threshold = (
-            config.max_fingerprint_distance if config.max_fingerprint_distance is not None else suggested_threshold
-        )
-        self.threshold = np.inf if threshold is None else float(threshold)
+        self.threshold = candidate_threshold(config, suggested_threshold)
         self._fingerprints: list[np.ndarray] = []
         self._travelled: list[float] = []
         self._index: FingerprintIndex | None = None

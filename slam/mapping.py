@@ -10,7 +10,7 @@ one voxelization of the scan (shared by the submaps and the odometry health chec
 ``finish()`` waits for the verdicts still out.
 
 ``MappingPipeline`` loops over a drive log, feeds the mapper, and writes the prior map folder (``slam.map_io``)
-and the visualization.
+and the visualization. Given a prior map it extends it with the drive (``slam.multisession.ExtendingMapper``).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from slam.datasets.scans import iter_frames
 from slam.geometry import first_point_per_voxel
 from slam.keyframes import KeyframeSelector
 from slam.loop_closure import LoopCloser, LoopDetector, LoopJob, LoopVerdict
-from slam.map_io import build_map_cloud, frame_poses_from_keyframes, save_prior_map
+from slam.map_io import PriorMap, Session, build_map_cloud, frame_poses_from_keyframes, save_prior_map, session_info
 from slam.metrics import absolute_trajectory_error, kitti_drift
 from slam.odometry import Odometry
 from slam.odometry_health import OdometryHealth
@@ -246,9 +246,11 @@ class MappingPipeline:
         overwrite: bool = False,
         creation: dict | None = None,
         on_frame: Callable[[int], None] | None = None,
+        prior: PriorMap | None = None,
     ):
         """``out``: where the prior map goes (None: not saved); ``creation``: extra manifest info;
-        ``on_frame(index)``: called after each frame (progress bars)."""
+        ``on_frame(index)``: called after each frame (progress bars); ``prior``: a map the drive extends (the
+        result's poses are then in its frame, and ``out`` gets every session)."""
         self.log = log
         self.config = config
         self.fingerprinter = fingerprinter
@@ -257,6 +259,7 @@ class MappingPipeline:
         self.overwrite = overwrite
         self.creation = creation or {}
         self.on_frame = on_frame or (lambda index: None)
+        self.prior = prior
         self.mapper: Mapper | None = None  # the core of the current run
 
     def run(self) -> MappingResult:
@@ -266,8 +269,13 @@ class MappingPipeline:
             return self._run()
 
     def _run(self) -> MappingResult:
-        mapper = self.mapper = Mapper(self.config, self.fingerprinter)
-        if self.log.gt_poses is not None:
+        if self.prior is None:
+            mapper = self.mapper = Mapper(self.config, self.fingerprinter)
+        else:
+            from slam.multisession import ExtendingMapper  # it builds on this module
+
+            mapper = self.mapper = ExtendingMapper(self.config, self.fingerprinter, self.prior)
+        if self.log.gt_poses is not None and self.prior is None:
             self.viz.log_trajectory("slam/ground_truth", inv(self.log.gt_poses[0]) @ self.log.gt_poses)
         skip = lambda index, error: mapper.skip(str(error))  # noqa: E731
         try:
@@ -284,7 +292,8 @@ class MappingPipeline:
         finally:
             mapper.close()  # the worker of a run that failed
         result.metrics = self._metrics(result.odometry_poses, result.poses)
-        self.viz.log_trajectory("slam/optimized", result.poses)
+        if self.prior is None:  # an extending run's poses are in the prior map's frame
+            self.viz.log_trajectory("slam/optimized", result.poses)
         if self.out is not None:
             with mapper.timed("save map"):
                 result.map_path = self._save(result)
@@ -304,15 +313,36 @@ class MappingPipeline:
             drift = kitti_drift(gt, poses)
             if drift is not None:
                 metrics[f"drift_{name}_percent"] = drift.translation_percent
+        if self.prior is not None:
+            from slam.relocalization.pipeline import first_pose
+            from slam.sim.truth import ground_truth_in_map_frame
+
+            map_gt = ground_truth_in_map_frame(self.log, self.prior.manifest, first_pose(self.prior))
+            if map_gt is not None:  # the truth in the map frame: no alignment
+                metrics["ate_map_frame_m"] = absolute_trajectory_error(map_gt, optimized, align=False).rmse
         return metrics
 
     def _save(self, result: MappingResult) -> Path:
+        creation = {
+            "input_path": str(self.log.path),
+            "input_format": self.log.format,
+            "skipped_frames": result.skipped_frames,
+            "warnings": result.warnings,
+            "seconds": round(result.seconds, 3),
+            **self.creation,
+        }
+        joined = None if self.prior is None else self.mapper.joined  # an extended map: every session
+        sessions = None
+        if joined is not None:
+            sessions = joined.sessions[:-1] + [Session(session_info(creation), result.poses, result.stamps)]
         return save_prior_map(
             self.out,
             keyframes=result.keyframes,
             graph=self.mapper.graph,
             frame_poses=result.poses,
             frame_stamps=result.stamps,
+            sessions=sessions,
+            keyframe_sessions=None if joined is None else joined.keyframe_sessions,
             loops=result.loops,
             config=self.config,
             fingerprint_method=self.fingerprinter.method,
@@ -322,14 +352,7 @@ class MappingPipeline:
                 [kf.submap for kf in result.keyframes],
                 self.config.map.map_voxel,
             ),
-            creation={
-                "input_path": str(self.log.path),
-                "input_format": self.log.format,
-                "skipped_frames": result.skipped_frames,
-                "warnings": result.warnings,
-                "seconds": round(result.seconds, 3),
-                **self.creation,
-            },
+            creation=creation,
             overwrite=self.overwrite,
         )
 

@@ -1,7 +1,8 @@
 """Keyframe pose graph with GTSAM: iSAM2 online, one batch optimization at the end, g2o io.
 
 Nodes are ``X(i)`` for keyframe ``i``. Factors: a prior on ``X(0)``, odometry ``BetweenFactorPose3``
-between consecutive keyframes, and loop ``BetweenFactorPose3(X(match), X(query), match_T_query)`` under
+between consecutive keyframes of one chain (a multi-session map holds one chain per session; a later chain is tied
+to the first only by loops), and loop ``BetweenFactorPose3(X(match), X(query), match_T_query)`` under
 a robust kernel so that a false loop that slipped through verification is down-weighted, not obeyed.
 
 A second graph holds the same factors with their plain Gaussian models: g2o cannot store robust
@@ -61,20 +62,30 @@ class PoseGraph:
         self.gaussian_graph.add(gaussian_factor)
         self._new_factors.add(factor)
 
-    def add_keyframe(self, odometry_pose: np.ndarray) -> int:
-        """Add the next keyframe at its odometry pose; returns its id."""
+    def add_keyframe(
+        self, odometry_pose: np.ndarray, initial: np.ndarray | None = None, new_chain: bool = False
+    ) -> int:
+        """Add the next keyframe at its odometry pose; returns its id.
+
+        ``new_chain``: the keyframe starts another session's chain (no odometry factor to the previous keyframe;
+        its chain must be tied to the first by loops before the next ``update``). ``initial``: its first estimate
+        (default: the previous keyframe's estimate moved by odometry; needed for a new chain)."""
         i = len(self._odometry_poses)
         pose = gtsam.Pose3(odometry_pose)
         if i == 0:
             self._add(*(gtsam.PriorFactorPose3(X(0), pose, self.prior_noise),) * 2)
-            initial = pose
+            start = pose
+        elif new_chain:
+            if initial is None:
+                raise ValueError("a new chain needs its initial estimate in the map frame")
+            start = gtsam.Pose3(initial)
         else:
             previous = self._odometry_poses[-1]
             delta = gtsam.Pose3(np.linalg.inv(previous) @ odometry_pose)
             self._add(*(gtsam.BetweenFactorPose3(X(i - 1), X(i), delta, self.odometry_noise),) * 2)
             # Start from the latest corrected estimate of the previous keyframe, not raw odometry.
-            initial = self.pose(i - 1) @ delta.matrix()
-            initial = gtsam.Pose3(initial)
+            start = gtsam.Pose3(self.pose(i - 1) @ delta.matrix())
+        initial = start if initial is None or i == 0 else gtsam.Pose3(initial)
         self._new_values.insert(X(i), initial)
         self.estimate.insert(X(i), initial)
         self._odometry_poses.append(np.asarray(odometry_pose, dtype=float).copy())

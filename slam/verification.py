@@ -178,6 +178,16 @@ class LoopVerifier:
                 break  # one escape is enough to reject
         return worst_t, worst_r
 
+    def allowed_correction(self, travelled: float) -> float:
+        """The largest correction to odometry a loop may make after ``travelled`` metres (the odometry gate; inf
+        where no odometry connects the two keyframes: another session not yet placed)."""
+        return self.config.max_odometry_disagreement * travelled + self.config.odometry_slack
+
+    @staticmethod
+    def correction(predicted_match_T_query: np.ndarray, match_T_query: np.ndarray) -> float:
+        """Distance (m) between the relative pose odometry predicts and the one registration found."""
+        return float(np.linalg.norm((inv(predicted_match_T_query) @ match_T_query)[:3, 3]))
+
     def verify(
         self,
         candidate: LoopCandidate,
@@ -186,12 +196,13 @@ class LoopVerifier:
         odometry_match_T_query: np.ndarray,
         travelled: float,
     ) -> LoopClosure:
-        """Register the submaps and apply the gates; ``travelled``: odometry distance from match to query (m).
+        """Register the submaps and apply the gates; ``travelled``: odometry distance from match to query (m; inf
+        where no odometry connects them: the odometry gates cannot apply, every other gate does).
 
         A submap may come as points, prepared (``prepare``), or a callable giving it prepared: called only
         when the cheap odometry gate lets the candidate through to ICP."""
         c = self.config
-        allowed = c.max_odometry_disagreement * travelled + c.odometry_slack
+        allowed = self.allowed_correction(travelled)
         predicted_offset = float(np.linalg.norm(odometry_match_T_query[:3, 3]))
         if predicted_offset > allowed + c.max_loop_offset:
             # No registration within max_loop_offset could pass the odometry gate: skip the ICP.
@@ -208,7 +219,7 @@ class LoopVerifier:
             )
         query_submap, match_submap = (s() if callable(s) else self._prepared(s) for s in (query_submap, match_submap))
         match_T_query, fitness, rmse, yaw = self.register(query_submap, match_submap)
-        correction = float(np.linalg.norm((inv(odometry_match_T_query) @ match_T_query)[:3, 3]))
+        correction = self.correction(odometry_match_T_query, match_T_query)
         offset = float(np.linalg.norm(match_T_query[:3, 3]))
         if offset > c.max_loop_offset:
             reason = f"registration offset {offset:.1f} m > {c.max_loop_offset:.1f} m"

@@ -14,6 +14,7 @@ from slam.types import Keyframe, LoopClosure, se2_to_se3, transform_points
 EXPECTED_FILES = {
     "manifest.json", "graph.g2o", "keyframes.npz", "fingerprints.npy", "submaps/points.npy", "submaps/offsets.npy",
     "submaps/normals.npy", "map.ply", "poses_kitti.txt", "poses_tum.txt", "loops.csv", "loops_rejected.csv", "config.yaml",
+    "sessions/0/poses_kitti.txt", "sessions/0/poses_tum.txt",
 }  # fmt: skip
 
 

@@ -1,8 +1,9 @@
 """Simulator ground truth in a prior map's frame.
 
 A simulated log stores its poses relative to its own first frame (KITTI's convention) and the world pose of that
-frame, ``world_T_origin``, in ``sim.json`` at its root. A map's frame is the first frame its mapping run read.
-These functions bring a query log's truth, and the truth of the map's keyframes, into that frame.
+frame, ``world_T_origin``, in ``sim.json`` at its root. A map's frame is the first frame its first session's mapping
+run read. These functions bring a query log's truth, a map session's and the truth of the map's keyframes (of every
+session) into that frame.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from slam.datasets.base import DriveLog, FrameRange
+from slam.datasets.base import DriveLog, FrameRange, SubsetLog
 from slam.types import DataError, inv
 
 
@@ -34,10 +35,17 @@ def read_sim_info(path: Path | str | None) -> dict | None:
         raise DataError(f"{found}: corrupt simulation info ({exc})") from None
 
 
-def map_source_path(manifest: dict) -> Path | None:
-    """The drive log the map was built from, as recorded in the manifest's creation info."""
-    created = manifest.get("created", {})
-    source = created.get("input_path") or created.get("input") or created.get("log") or created.get("source")
+def _session_entry(manifest: dict, session: int = 0) -> dict:
+    """The manifest's entry of a session (version 1 and 2 maps: their creation info, for session 0)."""
+    if manifest.get("sessions"):
+        return manifest["sessions"][session]
+    return manifest.get("created", {}) if session == 0 else {}
+
+
+def map_source_path(manifest: dict, session: int = 0) -> Path | None:
+    """The drive log a session of the map was built from (default: the first, which defines the map frame)."""
+    entry = _session_entry(manifest, session)
+    source = entry.get("input_path") or entry.get("input") or entry.get("log") or entry.get("source")
     return None if source is None else Path(source)
 
 
@@ -52,7 +60,7 @@ def _map_T_world(manifest: dict, map_first_pose: np.ndarray | None) -> np.ndarra
     if mapped is None or "world_T_origin" not in mapped:
         return None
     world_T_first = np.asarray(mapped["world_T_origin"], float)
-    selection = manifest.get("created", {}).get("frame_range")
+    selection = _session_entry(manifest).get("frame_range")
     if selection and FrameRange.parse(selection).start not in (None, 0):
         from slam.datasets import open_drive_log  # the source log's GT places the map's first frame
 
@@ -84,25 +92,33 @@ def ground_truth_in_map_frame(
     return map_T_world @ np.asarray(query["world_T_origin"], float) @ np.asarray(log.gt_poses, float)
 
 
-def keyframe_ground_truth(prior_map, map_first_pose: np.ndarray | None) -> np.ndarray | None:
-    """The true poses (K,4,4) of the map's keyframes in the map frame (None: unknown, e.g. not simulated);
+def session_ground_truth(manifest: dict, session: int, map_first_pose: np.ndarray | None) -> np.ndarray | None:
+    """The truth (N,4,4) of each input frame of a session of the map, in the map frame (None: unknown);
     ``map_first_pose`` as for ``ground_truth_in_map_frame``."""
     from slam.datasets import open_drive_log
 
-    source = map_source_path(prior_map.manifest)
-    map_T_world = _map_T_world(prior_map.manifest, map_first_pose)
-    if source is None or map_T_world is None:
+    source = map_source_path(manifest, session)
+    if source is None:
         return None
     try:
-        source_log = open_drive_log(source)
+        log = open_drive_log(source)
     except (DataError, OSError):
         return None
-    if source_log.gt_poses is None:
-        return None
-    selection = FrameRange.parse(prior_map.manifest.get("created", {}).get("frame_range"))
-    frames = selection.indices(len(source_log.gt_poses))[np.asarray(prior_map.keyframe_frames, int)]
-    world_T_origin = np.asarray(read_sim_info(source)["world_T_origin"], float)
-    return map_T_world @ world_T_origin @ source_log.gt_poses[frames]
+    selection = FrameRange.parse(_session_entry(manifest, session).get("frame_range"))
+    return ground_truth_in_map_frame(SubsetLog(log, selection.indices(len(log))), manifest, map_first_pose)
+
+
+def keyframe_ground_truth(prior_map, map_first_pose: np.ndarray | None) -> np.ndarray | None:
+    """The true poses (K,4,4) of the map's keyframes, of every session, in the map frame (None: unknown, e.g. not
+    simulated); ``map_first_pose`` as for ``ground_truth_in_map_frame``."""
+    truth = np.empty((len(prior_map.keyframe_frames), 4, 4))
+    for k in range(len(prior_map.sessions)):
+        gt = session_ground_truth(prior_map.manifest, k, map_first_pose)
+        if gt is None:
+            return None
+        rows = np.flatnonzero(prior_map.keyframe_sessions == k)
+        truth[rows] = gt[np.asarray(prior_map.keyframe_frames, int)[rows]]
+    return truth
 
 
 def map_consistent_ground_truth(gt: np.ndarray, keyframe_poses: np.ndarray, keyframe_gt: np.ndarray) -> np.ndarray:
