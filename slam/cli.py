@@ -5,7 +5,19 @@ from __future__ import annotations
 import typer
 
 from slam import __version__
-from slam.commands import bench, demo, dump_config, evaluate, fingerprint, info, relocalize, simulate, train, view
+from slam.commands import (
+    bench,
+    demo,
+    dump_config,
+    evaluate,
+    fingerprint,
+    info,
+    merge,
+    relocalize,
+    simulate,
+    train,
+    view,
+)
 from slam.commands import map as map_command
 
 EPILOG = """
@@ -53,6 +65,7 @@ COMMANDS = {
     "dump-config": dump_config,
     "simulate": simulate,
     "map": map_command,
+    "merge": merge,
     "relocalize": relocalize,
     "train": train,
     "fingerprint": fingerprint,

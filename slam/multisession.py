@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections import OrderedDict, defaultdict
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -25,6 +26,7 @@ from slam.map_io import (
     _read_loops,
     frame_poses_from_keyframes,
     loop_from_row,
+    save_prior_map,
 )
 from slam.mapping import Mapper, MappingResult
 from slam.pose_graph import PoseGraph, load_g2o
@@ -337,3 +339,15 @@ def merge_maps(a: PriorMap, b: PriorMap, config: PipelineConfig, fingerprinter: 
     keyframes += [replace(b.keyframe(i), id=len(a) + i, pose=poses[len(a) + i]) for i in range(len(b))]
     sessions = reanchored_sessions(a, poses[: len(a)]) + reanchored_sessions(b, poses[len(a) :])
     return JoinedMap(keyframes, graph, joint.loops, sessions, joint.sessions)
+
+
+def save_joined_map(
+    path: Path, joined: JoinedMap, config: PipelineConfig, fingerprinter: Fingerprinter, creation: dict,
+    overwrite: bool = False,
+) -> Path:  # fmt: skip
+    """Write a joined map (``slam.map_io.save_prior_map``: atomically, every session)."""
+    return save_prior_map(
+        path, keyframes=joined.keyframes, graph=joined.graph, loops=joined.loops, config=config,
+        fingerprint_method=fingerprinter.method, weights_sha256=fingerprinter.weights_sha256,
+        sessions=joined.sessions, keyframe_sessions=joined.keyframe_sessions, creation=creation, overwrite=overwrite,
+    )  # fmt: skip
