@@ -12,6 +12,8 @@ Entity tree (world frame is right-handed, z up, metres):
 - ``world/trajectory/<name>``           line strips, e.g. odometry, optimized, ground_truth, estimate (a
                                         prefix like ``slam/optimized`` keeps the leaf's colour)
 - ``world/keyframes``                   keyframe positions (points)
+- ``world/sessions/<k>/trajectory``     a multi-session map's session k: its trajectory and, ``.../keyframes``,
+                                        its keyframe positions, in a colour of its own
 - ``world/loops/accepted``              loop closures, one segment query -> match each (green)
 - ``world/loops/rejected``              rejected candidates (red)
 - ``world/particles``                   MCL particles, coloured by weight; ``world/particles/heading``: yaw
@@ -57,6 +59,8 @@ class Visualizer:
     def log_pose(self, name: str, pose: np.ndarray) -> None: ...
 
     def log_keyframes(self, poses: np.ndarray) -> None: ...
+
+    def log_session(self, index: int, frame_poses: np.ndarray, keyframe_poses: np.ndarray) -> None: ...
 
     def log_loops(self, query_positions: np.ndarray, match_positions: np.ndarray, accepted: np.ndarray) -> None: ...
 
@@ -207,6 +211,19 @@ class RerunVisualizer(Visualizer):
             self._rr.Points3D(positions, colors=[(255, 220, 0)], radii=self._rr.Radius.ui_points(3.0)),
         )
 
+    def log_session(self, index: int, frame_poses: np.ndarray, keyframe_poses: np.ndarray) -> None:
+        color = [session_color(index)]
+        positions = np.asarray(frame_poses)[:, :3, 3]
+        positions = positions[_stride(len(positions), self.config.max_trajectory_vertices, keep_last=True)]
+        self.stream.log(
+            f"world/sessions/{index}/trajectory",
+            self._rr.LineStrips3D([positions], colors=color, radii=self._rr.Radius.ui_points(2.0)),
+        )
+        self.stream.log(
+            f"world/sessions/{index}/keyframes",
+            self._rr.Points3D(np.asarray(keyframe_poses)[:, :3, 3], colors=color, radii=self._rr.Radius.ui_points(3.0)),
+        )
+
     def log_loops(self, query_positions: np.ndarray, match_positions: np.ndarray, accepted: np.ndarray) -> None:
         query = np.asarray(query_positions, dtype=np.float64).reshape(-1, 3)
         match = np.asarray(match_positions, dtype=np.float64).reshape(-1, 3)
@@ -308,6 +325,14 @@ def _colormap(values: np.ndarray, name: str = "turbo") -> np.ndarray:
     from matplotlib import colormaps
 
     return (colormaps[name](np.asarray(values, dtype=np.float64))[:, :3] * 255).astype(np.uint8)
+
+
+def session_color(index: int) -> tuple[int, int, int]:
+    """Session ``index``'s colour: matplotlib's tab10, in order (ten sessions before a colour repeats)."""
+    from matplotlib import colormaps
+
+    r, g, b, _ = colormaps["tab10"](index % 10)
+    return int(r * 255), int(g * 255), int(b * 255)
 
 
 def _name_color(name: str) -> tuple[int, int, int]:

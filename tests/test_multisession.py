@@ -192,3 +192,18 @@ def test_merge_joins_overlapping_maps_and_refuses_other_towns(town, elsewhere, t
     apart = runner.invoke(app, ["merge", str(folder / "map0"), str(elsewhere[1]), "--out", str(tmp_path / "apart")])
     assert apart.exit_code != 0 and "no overlap found" in text(apart)
     assert not (tmp_path / "apart").exists()
+
+
+def test_view_draws_each_session_in_its_own_colour(extended, tmp_path):
+    from slam.viz import recording_summary, session_color
+
+    folder = extended[0]
+    rrd = tmp_path / "view.rrd"
+    result = CliRunner().invoke(app, ["view", str(folder / "map01"), "--rerun", f"save:{rrd}"])
+    assert result.exit_code == 0, result.output
+    summary = recording_summary(rrd)
+    keyframes = load_prior_map(folder / "map01").keyframe_sessions
+    for k in (0, 1):
+        assert summary[f"world/sessions/{k}/trajectory"]["rows"] == 1
+        assert summary[f"world/sessions/{k}/keyframes"]["instances"] == np.sum(keyframes == k)
+    assert len({session_color(k) for k in range(10)}) == 10

@@ -39,13 +39,18 @@ def rejected_loops(prior: PriorMap) -> list[dict]:
 
 
 def log_prior_map(viz: Visualizer, prior: PriorMap, rejected: list[dict], progress: Progress | None = None) -> dict:
-    """The whole map at its first keyframe (cloud, trajectories, loops), then each keyframe's pose and submap."""
+    """The whole map at its first keyframe (cloud, trajectories, loops; a multi-session map's sessions each in its
+    own colour), then each keyframe's pose and submap."""
     row_of = {int(kf_id): row for row, kf_id in enumerate(prior.keyframe_ids)}
     poses = prior.keyframe_poses
     viz.set_frame(int(prior.keyframe_frames[0]), float(prior.keyframe_stamps[0]))
     viz.log_map_cloud(prior.map_cloud)
-    viz.log_trajectory("optimized", prior.frame_poses)
-    viz.log_keyframes(poses)
+    if len(prior.sessions) == 1:
+        viz.log_trajectory("optimized", prior.frame_poses)
+        viz.log_keyframes(poses)
+    else:
+        for k in range(len(prior.sessions)):
+            viz.log_session(k, prior.session_poses(k), poses[prior.keyframe_sessions == k])
     loops = prior.loops + rejected
     pairs = [(row_of.get(loop["query_keyframe"]), row_of.get(loop["match_keyframe"])) for loop in loops]
     if any(None in pair for pair in pairs):
@@ -61,6 +66,7 @@ def log_prior_map(viz: Visualizer, prior: PriorMap, rejected: list[dict], progre
         if progress:
             progress.advance(task)
     return {
+        "sessions": len(prior.sessions),
         "keyframes": len(prior),
         "frames": len(prior.frame_poses),
         "loops accepted": len(prior.loops),
