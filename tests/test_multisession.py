@@ -207,3 +207,28 @@ def test_view_draws_each_session_in_its_own_colour(extended, tmp_path):
         assert summary[f"world/sessions/{k}/trajectory"]["rows"] == 1
         assert summary[f"world/sessions/{k}/keyframes"]["instances"] == np.sum(keyframes == k)
     assert len({session_color(k) for k in range(10)}) == 10
+
+
+def test_an_extended_map_extends_again(extended, tmp_path):
+    """A third session joins the two-session map: every earlier session and loop carried over."""
+    folder, _, joined, _ = extended
+    log = simulate_drive(
+        "town", "vlp16", 2, tmp_path / "s2", FrameRange.parse("5:35"), seed=0, progress=False, frame_spacing=1.5
+    )
+    config, fingerprinter = load_config(), load_fingerprinter("locnet")
+    two = load_prior_map(folder / "map01")
+    pipeline = MappingPipeline(open_drive_log(log, config.data), config, fingerprinter, out=tmp_path / "map012",
+                               prior=two)  # fmt: skip
+    pipeline.run()
+    three = load_prior_map(tmp_path / "map012")
+    assert [s["frames"] for s in three.sessions] == [50, 50, 30]
+    assert three.sessions[:2] == two.sessions
+    assert len(three.loops) >= len(two.loops) + 2
+    rows = {(row["query_keyframe"], row["match_keyframe"]) for row in three.loops}
+    assert {(row["query_keyframe"], row["match_keyframe"]) for row in two.loops} <= rows
+    truth = keyframe_ground_truth(three, first_pose(three))
+    for loop in pipeline.mapper.joined.inter_session_loops:
+        assert is_true_loop(truth, (loop.match, loop.query, loop.match_T_query)), f"false loop {loop}"
+    # The earlier sessions barely move: the new one only adds loops where they were already consistent.
+    moved = [pose_error(a, b)[0] for a, b in zip(two.session_poses(1), three.session_poses(1))]
+    assert max(moved) < 0.2, np.round(moved, 3)
