@@ -35,6 +35,8 @@ from slam.metrics import absolute_trajectory_error, kitti_drift
 from slam.odometry import Odometry
 from slam.odometry_health import OdometryHealth
 from slam.pose_graph import PoseGraph
+from slam.relocalization.pipeline import first_pose
+from slam.sim.truth import ground_truth_in_map_frame
 from slam.threads import frame_loop_threads
 from slam.types import DataError, Fingerprinter, Frame, Keyframe, LoopClosure, inv, transform_points
 from slam.verification import LoopVerifier
@@ -314,9 +316,6 @@ class MappingPipeline:
             if drift is not None:
                 metrics[f"drift_{name}_percent"] = drift.translation_percent
         if self.prior is not None:
-            from slam.relocalization.pipeline import first_pose
-            from slam.sim.truth import ground_truth_in_map_frame
-
             map_gt = ground_truth_in_map_frame(self.log, self.prior.manifest, first_pose(self.prior))
             if map_gt is not None:  # the truth in the map frame: no alignment
                 metrics["ate_map_frame_m"] = absolute_trajectory_error(map_gt, optimized, align=False).rmse

@@ -69,23 +69,23 @@ class PoseGraph:
 
         ``new_chain``: the keyframe starts another session's chain (no odometry factor to the previous keyframe;
         its chain must be tied to the first by loops before the next ``update``). ``initial``: its first estimate
-        (default: the previous keyframe's estimate moved by odometry; needed for a new chain)."""
+        (default: the previous keyframe's estimate moved by odometry; needed for a new chain; the first keyframe
+        starts at its prior)."""
         i = len(self._odometry_poses)
         pose = gtsam.Pose3(odometry_pose)
         if i == 0:
             self._add(*(gtsam.PriorFactorPose3(X(0), pose, self.prior_noise),) * 2)
-            start = pose
+            initial = pose
         elif new_chain:
             if initial is None:
                 raise ValueError("a new chain needs its initial estimate in the map frame")
-            start = gtsam.Pose3(initial)
+            initial = gtsam.Pose3(initial)
         else:
             previous = self._odometry_poses[-1]
             delta = gtsam.Pose3(np.linalg.inv(previous) @ odometry_pose)
             self._add(*(gtsam.BetweenFactorPose3(X(i - 1), X(i), delta, self.odometry_noise),) * 2)
             # Start from the latest corrected estimate of the previous keyframe, not raw odometry.
-            start = gtsam.Pose3(self.pose(i - 1) @ delta.matrix())
-        initial = start if initial is None or i == 0 else gtsam.Pose3(initial)
+            initial = gtsam.Pose3(self.pose(i - 1) @ delta.matrix() if initial is None else initial)
         self._new_values.insert(X(i), initial)
         self.estimate.insert(X(i), initial)
         self._odometry_poses.append(np.asarray(odometry_pose, dtype=float).copy())

@@ -73,7 +73,10 @@ def command(
     rerun: str = RerunOption,
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing prior map at --out."),
     prior: Path | None = typer.Option(
-        None, "--prior", help="A prior map the drive extends: --out gets every session, the prior map stays as it is."
+        None,
+        "--prior",
+        help="A prior map the drive extends (with its fingerprint method and weights unless given): --out gets every "
+        "session, the prior map stays as it is.",
     ),
 ) -> None:
     """Build a prior map: KISS-ICP odometry, keyframes, LocNet loop candidates, ICP verification, GTSAM graph."""
@@ -96,6 +99,11 @@ def command(
     except MapError as exc:
         fail(str(exc))
     prior_map = None if prior is None else run_guarded(load_prior_map, prior)
+    if prior_map is not None:  # by default the fingerprints the prior map was built with: the only comparable ones
+        from slam.commands.relocalize import map_weights
+
+        cfg.map.fingerprint_method = method or prior_map.fingerprint_method
+        cfg.map.weights = map_weights(prior_map, cfg)
     try:
         fingerprinter = load_fingerprinter(cfg.map.fingerprint_method, cfg.map.weights, cfg)
     except (FileNotFoundError, ValueError) as exc:

@@ -24,18 +24,19 @@ def command(
     out: Path = typer.Option(..., "--out", "-o", help="The merged map folder to write (created atomically)."),
     config: Path | None = ConfigOption,
     sets: list[str] | None = SetOption,
-    weights: Path | None = typer.Option(None, "--weights", "-w", help="LocNet weights (default: the shipped ones)."),
+    weights: Path | None = typer.Option(
+        None, "--weights", "-w", help="LocNet weights (default: those MAP_A was built with)."
+    ),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing prior map at --out."),
 ) -> None:
     """Merge two prior maps with no known relative pose: cross-map fingerprint candidates, ICP verification, one
     optimized graph; MAP_B's sessions follow MAP_A's. Exits non-zero, writing nothing, when no overlap is found."""
+    from slam.commands.relocalize import map_weights
     from slam.fingerprints import load_fingerprinter
     from slam.map_io import MapError, check_target, load_prior_map
     from slam.multisession import merge_maps, save_joined_map
 
     cfg = make_config(config, sets)
-    if weights is not None:
-        cfg.map.weights = weights
     if out.resolve() in (map_a.resolve(), map_b.resolve()):
         fail(f"--out {out} is one of the maps to merge: write the merged map to a new folder")
     try:
@@ -43,6 +44,7 @@ def command(
     except MapError as exc:
         fail(str(exc))
     a, b = run_guarded(load_prior_map, map_a), run_guarded(load_prior_map, map_b)
+    cfg.map.weights = weights or map_weights(a, cfg)  # default: those MAP_A was built with
     try:
         fingerprinter = load_fingerprinter(a.fingerprint_method, cfg.map.weights, cfg)
     except (FileNotFoundError, ValueError) as exc:
