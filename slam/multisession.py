@@ -36,6 +36,9 @@ from slam.types import DataError, Fingerprinter, Keyframe, LoopCandidate, LoopCl
 from slam.verification import LoopVerifier, PreparedSubmap
 
 UNCONFIRMED = "unconfirmed: no second inter-session loop agreed on the session's placement"
+# Map submaps kept prepared for verification: a drive along the map meets the same few map keyframes in the
+# candidates of consecutive keyframes, while preparing all of a large map's would hold every submap's kd-trees.
+PREPARED_SUBMAPS = 64
 
 
 def check_compatible(prior: PriorMap, fingerprinter: Fingerprinter) -> None:
@@ -240,7 +243,7 @@ class SessionLinker:
         """Map keyframe ``i``'s submap prepared for verification; the recently used ones are kept."""
         if i not in self._prepared:
             self._prepared[i] = self.verifier.prepare(*self.submap(i))
-            if len(self._prepared) > 64:
+            if len(self._prepared) > PREPARED_SUBMAPS:
                 self._prepared.popitem(last=False)
         self._prepared.move_to_end(i)
         return self._prepared[i]
