@@ -35,8 +35,7 @@ from slam.metrics import absolute_trajectory_error, kitti_drift
 from slam.odometry import Odometry
 from slam.odometry_health import OdometryHealth
 from slam.pose_graph import PoseGraph
-from slam.relocalization.pipeline import first_pose
-from slam.sim.truth import ground_truth_in_map_frame
+from slam.sim.truth import first_pose, ground_truth_in_map_frame
 from slam.threads import frame_loop_threads
 from slam.types import DataError, Fingerprinter, Frame, Keyframe, LoopClosure, inv, transform_points
 from slam.verification import LoopVerifier

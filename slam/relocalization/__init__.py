@@ -5,11 +5,11 @@ per-frame results, their summary and the output folder; ``pipeline``: the loop o
 """
 
 from slam.relocalization.mcl import Estimate, ParticleFilter, low_variance_resample
-from slam.relocalization.pipeline import RelocalizationPipeline, first_pose, submap_source
+from slam.relocalization.pipeline import RelocalizationPipeline, submap_source
 from slam.relocalization.relocalizer import CONVERGED, LOST, SEARCHING, TRACKING, FrameState, Relocalizer
 from slam.relocalization.results import RelocResult, summarize, write_results
 from slam.relocalization.tracking import MapRegistration, PoseTracker, Registration
-from slam.sim.truth import ground_truth_in_map_frame
+from slam.sim.truth import first_pose, ground_truth_in_map_frame
 
 __all__ = [
     "CONVERGED", "LOST", "SEARCHING", "TRACKING", "Estimate", "FrameState", "MapRegistration", "ParticleFilter",

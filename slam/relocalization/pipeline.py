@@ -21,7 +21,7 @@ from slam.odometry_health import ScanContinuity
 from slam.relocalization.relocalizer import LOST, SEARCHING, FrameState, Relocalizer
 from slam.relocalization.results import RelocResult, summarize, write_results
 from slam.relocalization.tracking import SubmapSource
-from slam.sim.truth import ground_truth_in_map_frame, keyframe_ground_truth, map_consistent_ground_truth
+from slam.sim.truth import first_pose, ground_truth_in_map_frame, keyframe_ground_truth, map_consistent_ground_truth
 from slam.threads import frame_loop_threads
 from slam.types import DataError, Fingerprinter, Frame, pose_error, transform_points
 from slam.viz import Visualizer
@@ -34,14 +34,6 @@ def submap_source(prior_map) -> SubmapSource | None:
     except (TypeError, AttributeError):
         return None
     return lambda i: (prior_map.submap(i), prior_map.submap_normals(i))
-
-
-def first_pose(prior_map) -> np.ndarray | None:
-    """The map's pose of its first input frame (None: a map without per-frame poses, e.g. built in memory)."""
-    try:
-        return prior_map.frame_poses[0]
-    except (OSError, DataError, IndexError):
-        return None
 
 
 class RelocalizationPipeline:

@@ -18,6 +18,14 @@ from slam.datasets.base import DriveLog, FrameRange, SubsetLog
 from slam.types import DataError, inv
 
 
+def first_pose(prior_map) -> np.ndarray | None:
+    """The map's pose of its first input frame (None: a map without per-frame poses, e.g. built in memory)."""
+    try:
+        return prior_map.frame_poses[0]
+    except (OSError, DataError, IndexError):
+        return None
+
+
 def read_sim_info(path: Path | str | None) -> dict | None:
     """The ``sim.json`` of the simulated log at ``path`` (a log folder or the file itself); None: not simulated.
 
