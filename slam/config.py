@@ -156,6 +156,33 @@ class GraphConfig(Section):
     )
 
 
+class QualityConfig(Section):
+    """Map quality without ground truth (``slam.map_quality``), computed after the final optimization."""
+
+    pair_radius: float = Field(6.0, gt=0, description="keyframes this close in the optimized map overlap (m) ...")
+    min_separation: float = Field(
+        30.0, ge=0, description="... and are a revisit when at least this much travel separates them (m)"
+    )
+    max_pairs: int = Field(200, ge=0, description="revisit pairs scored, at most (spread evenly along the drive)")
+    voxel: float = Field(1.0, gt=0, description="voxel size of the scored points of a revisit's later keyframe (m)")
+    max_distance: float = Field(
+        1.0, gt=0, description="a scored point with no submap point of the other keyframe within this is unmatched (m)"
+    )
+    max_normal_z: float = Field(
+        0.7, gt=0, le=1, description="points whose normal's z component exceeds this (ground, roofs) are not scored"
+    )
+    max_revisit_residual: float = Field(
+        0.4, gt=0, description="flag a keyframe whose revisit point-to-plane RMS exceeds this (m)"
+    )
+    max_loop_residual: float = Field(
+        0.5,
+        gt=0,
+        description="flag a loop whose optimized relative pose is farther than this from its measured one (m)",
+    )
+    max_loop_residual_deg: float = Field(2.0, gt=0, description="... or turned more than this from it (deg)")
+    stretch_gap: int = Field(5, ge=0, description="flagged keyframes at most this many keyframes apart: one stretch")
+
+
 class MapConfig(Section):
     map_voxel: float = Field(0.5, description="voxel size of the global map cloud (m)")
     fingerprint_method: str = Field("locnet", description="locnet | fast-histogram | scan-context | spin-image | esf")
@@ -289,6 +316,7 @@ class PipelineConfig(Section):
     loops: LoopConfig = LoopConfig()
     verification: VerificationConfig = VerificationConfig()
     graph: GraphConfig = GraphConfig()
+    quality: QualityConfig = QualityConfig()
     map: MapConfig = MapConfig()
     reloc: RelocConfig = RelocConfig()
     viz: VizConfig = VizConfig()

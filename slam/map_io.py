@@ -3,7 +3,8 @@
 Layout (``MAP_FORMAT_VERSION`` 2), every file listed with its sha256 in ``manifest.json``:
 
 - ``manifest.json``   format version, config, fingerprint method and weights sha256, units "m",
-                      frames "world_T_lidar", creation info, file checksums (written last)
+                      frames "world_T_lidar", creation info, map quality (``slam.map_quality``), file
+                      checksums (written last)
 - ``graph.g2o``       the optimized pose graph (keyframe nodes, odometry and loop edges)
 - ``keyframes.npz``   ids (K,), poses (K,4,4) optimized world_T_lidar, stamps (K,), frames (K,) input frame indices
 - ``fingerprints.npy``  (K, d) float32, row i belongs to keyframe i
@@ -224,13 +225,15 @@ def save_prior_map(
     weights_sha256: str | None,
     map_cloud: np.ndarray | None = None,
     creation: dict | None = None,
+    quality: dict | None = None,
     overwrite: bool = False,
 ) -> Path:
     """Write the prior map folder atomically; returns its path.
 
     ``keyframes`` carry optimized poses; ``frame_poses`` (N,4,4) / ``frame_stamps`` (N,) hold one optimized
     pose per input frame (a NaN stamp: a skipped frame, left out of poses_tum.txt); ``map_cloud`` defaults to the submaps merged at ``config.map.map_voxel``;
-    ``creation`` adds to the manifest's creation info (input path, frame range, ...).
+    ``creation`` adds to the manifest's creation info (input path, frame range, ...); ``quality``: the manifest's
+    ``quality`` section (``slam.map_quality.MapQuality.summary``), left out when None.
     """
     path = Path(path)
     if not keyframes:
@@ -296,6 +299,7 @@ def save_prior_map(
                 "host": socket.gethostname(),
                 **(creation or {}),
             },
+            **({"quality": quality} if quality is not None else {}),
             "config": config.model_dump(mode="json"),
             "files": {name: _sha256(tmp / name) for name in files},
         }

@@ -31,6 +31,7 @@ from slam.geometry import first_point_per_voxel
 from slam.keyframes import KeyframeSelector
 from slam.loop_closure import LoopCloser, LoopDetector, LoopJob, LoopVerdict
 from slam.map_io import build_map_cloud, frame_poses_from_keyframes, save_prior_map
+from slam.map_quality import MapQuality, assess_map
 from slam.metrics import absolute_trajectory_error, kitti_drift
 from slam.odometry import Odometry
 from slam.odometry_health import OdometryHealth
@@ -56,6 +57,7 @@ class MappingResult:
     odometry_rescues: int = 0  # frames the odometry registered again from another initial guess
     map_path: Path | None = None
     stamps: np.ndarray | None = None  # (N,) one per input frame, NaN for a skipped one
+    quality: MapQuality | None = None  # loop and revisit residuals after the final optimization, no ground truth
 
     @property
     def loops_proposed(self) -> int:
@@ -153,6 +155,11 @@ class Mapper:
         keyframe_frames = np.array([kf.frame_index for kf in self.keyframes])
         keyframe_poses = np.stack([kf.pose for kf in self.keyframes])
         poses = frame_poses_from_keyframes(odometry, keyframe_frames, self.graph.odometry_poses, keyframe_poses)
+        with self.timed("map quality"):
+            quality = assess_map(
+                keyframe_poses, [kf.submap for kf in self.keyframes], [kf.normals for kf in self.keyframes],
+                self.loops, keyframe_frames, self.config.quality,
+            )  # fmt: skip
         return MappingResult(
             frames=self.frames,
             keyframes=self.keyframes,
@@ -165,6 +172,7 @@ class Mapper:
             warnings=self.health.warnings(),
             odometry_rescues=len(self.odometry.rescues),
             stamps=np.array(self.stamps),
+            quality=quality,
         )
 
     def close(self) -> None:
@@ -330,6 +338,7 @@ class MappingPipeline:
                 "seconds": round(result.seconds, 3),
                 **self.creation,
             },
+            quality=result.quality.summary(),
             overwrite=self.overwrite,
         )
 

@@ -51,6 +51,10 @@ def mapping_rows(result) -> list[dict]:
     if result.metrics:
         row["ATE SLAM (m)"] = round(result.metrics["ate_m"], 3)
         row["ATE odometry (m)"] = round(result.metrics["ate_odometry_m"], 3)
+    if result.quality is not None:  # no ground truth needed: what a real log's user can check
+        consistency = result.quality.consistency_m
+        row["map consistency (m)"] = round(consistency, 3) if np.isfinite(consistency) else "-"
+        row["flagged stretches"] = len(result.quality.flagged)
     return [row]
 
 
@@ -59,8 +63,72 @@ def mapping_warnings(result) -> list[str]:
     return ["## Warnings\n\n" + "\n".join(f"- {warning}" for warning in result.warnings)] if result.warnings else []
 
 
+def mapping_quality(result, worst: int = 10) -> list:
+    """The map's quality without ground truth (``slam.map_quality``): the score, the worst loop residuals and the
+    flagged stretches."""
+    quality = result.quality
+    if quality is None:
+        return []
+    s = quality.summary()
+    blocks: list = [
+        "## Map quality (no ground truth)",
+        "Revisits: keyframes close in the optimized map but far apart along the drive. Their residual is the RMS "
+        "point-to-plane distance of the later keyframe's structure points to the earlier keyframe's submap; the "
+        "consistency score is its mean (lower is better). Loop residual: the optimized relative pose against the "
+        "loop's measured one.",
+        [
+            {
+                "consistency (m)": s["consistency_m"] if s["consistency_m"] is not None else "-",
+                "revisit pairs": f"{s['revisit_pairs']} of {s['revisit_candidates']}",
+                "revisit residual median / max (m)": _pair(s["revisit_residual_median_m"], s["revisit_residual_max_m"]),
+                "matched share": s["revisit_matched_share"] if s["revisit_matched_share"] is not None else "-",
+                "loops": s["loops"],
+                "loop residual median / max (m)": _pair(s["loop_residual_median_m"], s["loop_residual_max_m"]),
+                "loop residual max (deg)": s["loop_residual_max_deg"]
+                if s["loop_residual_max_deg"] is not None
+                else "-",
+                "flagged stretches": len(quality.flagged),
+                "seconds": round(quality.seconds, 2),
+            }
+        ],
+    ]
+    by_residual = sorted(quality.loops, key=lambda r: -r.translation_m)[:worst]
+    if by_residual:
+        frames = {kf.id: kf.frame_index for kf in result.keyframes}
+        blocks += [
+            f"Loop residuals (largest {len(by_residual)} of {len(quality.loops)}):",
+            [
+                {
+                    "query frame": frames[r.query],
+                    "match frame": frames[r.match],
+                    "residual (m)": round(r.translation_m, 3),
+                    "residual (deg)": round(r.rotation_deg, 2),
+                }
+                for r in by_residual
+            ],  # fmt: skip
+        ]
+    if quality.flagged:
+        lines = [
+            f"- frames {f.first_frame}-{f.last_frame} (keyframes {f.first_keyframe}-{f.last_keyframe}): "
+            + "; ".join(f.reasons[:3])
+            + (f"; and {len(f.reasons) - 3} more" if len(f.reasons) > 3 else "")
+            for f in quality.flagged
+        ]
+        blocks.append("### Flagged stretches\n\n" + "\n".join(lines))
+    else:
+        blocks.append("No stretch flagged.")
+    return blocks
+
+
+def _pair(a: float | None, b: float | None) -> str:
+    return "-" if a is None else f"{a:.3f} / {b:.3f}"
+
+
 def write_mapping_report(folder: Path, result, gt_poses: np.ndarray | None) -> Path:
-    blocks = [mapping_rows(result), *mapping_warnings(result), *mapping_figures(folder, result, gt_poses)]
+    blocks = [
+        mapping_rows(result), *mapping_warnings(result), *mapping_quality(result),
+        *mapping_figures(folder, result, gt_poses),
+    ]  # fmt: skip
     return write_report(folder, "Mapping report", blocks)
 
 
@@ -90,7 +158,7 @@ def reloc_row(result) -> dict:
         row["converged after (m)"] = round(s["distance_to_convergence_m"], 1)
     row["tracking share"] = f"{100 * s['tracking_share']:.0f} %"
     if "tracking_median_error_m" in s:
-        row["median error (m / heading deg)"] = (
+        row["median error vs truth (m / heading deg)"] = (
             f"{s['tracking_median_error_m']:.3f} / {s['tracking_median_heading_error_deg']:.2f}"
         )
         row["< 0.1 m & 0.2 deg"] = f"{100 * s['tracking_share_below_0.1m_0.2deg']:.0f} %"
@@ -123,10 +191,12 @@ def write_demo_report(
         "was relocalized from several start points along the route without an initial pose.",
         "## Mapping (session 0)",
         mapping_rows(map_result),
+        *mapping_quality(map_result),
         *mapping_figures(figures_dir, map_result, gt_poses),
         "## Relocalization (session 1 in the session-0 map)",
-        "Errors against the ground truth include the map's own drift (see its ATE above); errors *vs map* express "
-        "the truth through the nearest map keyframe, which is what matters for localizing within the map.",
+        "Errors *vs truth*: the ground truth brought into the map frame by the best-fit alignment of the map's "
+        "trajectory (the one its ATE uses), so they include the map's own error there; errors *vs map* express the "
+        "truth through the nearest map keyframe, which is what matters for localizing within the map.",
         reloc_rows(reloc_runs),
     ]
     for start, result in reloc_runs:

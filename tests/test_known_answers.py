@@ -15,7 +15,7 @@ from locnet.metrics import candidate_pairs, pair_curve, precision_recall
 from slam.config import LoopConfig
 from slam.loop_closure import LoopDetector
 from slam.relocalization import ground_truth_in_map_frame
-from slam.sim.truth import map_consistent_ground_truth
+from slam.sim.truth import best_fit_alignment, map_consistent_ground_truth
 from slam.types import se2_to_se3
 
 
@@ -104,3 +104,20 @@ def test_ground_truth_in_map_frame_by_hand(tmp_path):
     np.testing.assert_allclose(in_map[1][:3, 3], [10.0, 6.0, 0.0], atol=1e-12)  # 1 m forward = +y in the map
     # No simulator info for the query log: unknown, not guessed.
     assert ground_truth_in_map_frame(SimpleNamespace(path=tmp_path, gt_poses=log.gt_poses), manifest) is None
+
+
+def test_the_truth_in_the_map_frame_uses_the_best_fit_alignment_of_the_maps_ate(tmp_path, monkeypatch):
+    # The mapping drive went 4 m straight on from its origin; the map drew all of it turned 2 deg and shifted
+    # (0.3, -0.2) m: a rigid offset, which the best fit undoes exactly, whereas the first-frame anchoring alone
+    # would leave 0.36 m at every frame.
+    (tmp_path / "sim.json").write_text(json.dumps({"world_T_origin": se2_to_se3(100.0, 0.0, 0.0).tolist()}))
+    truth = np.stack([se2_to_se3(x, 0.0, 0.0) for x in range(5)])
+    drawn = se2_to_se3(0.3, -0.2, np.radians(2.0))
+    prior = SimpleNamespace(manifest={"created": {"input_path": str(tmp_path)}}, frame_poses=drawn @ truth)
+    import slam.datasets
+
+    monkeypatch.setattr(slam.datasets, "open_drive_log", lambda path: SimpleNamespace(gt_poses=truth))
+    np.testing.assert_allclose(best_fit_alignment(prior, None), drawn, atol=1e-9)
+    # A map whose per-frame poses do not match its log (another frame range): unknown.
+    prior.frame_poses = prior.frame_poses[:3]
+    assert best_fit_alignment(prior, None) is None

@@ -146,6 +146,10 @@ def _summary_table(map_result, reloc_results, seconds) -> Table:
                   f"loops {map_result.loops_proposed} proposed / {map_result.loops_accepted} accepted, {map_result.hz:.1f} Hz")  # fmt: skip
     if m:
         table.add_row("ATE RMSE", f"SLAM {m['ate_m']:.2f} m vs KISS-ICP odometry {m['ate_odometry_m']:.2f} m")
+    if map_result.quality is not None:
+        q = map_result.quality
+        table.add_row("map quality (no truth)", f"consistency {q.consistency_m:.3f} m over {len(q.revisits)} revisit "
+                      f"pairs, {len(q.flagged)} flagged stretches")  # fmt: skip
     for row in reloc_rows(reloc_results):
         start = row.pop("start (route pose)")
         table.add_row(f"relocalize from route pose {start}", ", ".join(f"{k} {v}" for k, v in row.items()))

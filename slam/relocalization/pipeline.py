@@ -21,7 +21,12 @@ from slam.odometry_health import ScanContinuity
 from slam.relocalization.relocalizer import LOST, SEARCHING, FrameState, Relocalizer
 from slam.relocalization.results import RelocResult, summarize, write_results
 from slam.relocalization.tracking import SubmapSource
-from slam.sim.truth import ground_truth_in_map_frame, keyframe_ground_truth, map_consistent_ground_truth
+from slam.sim.truth import (
+    best_fit_alignment,
+    ground_truth_in_map_frame,
+    keyframe_ground_truth,
+    map_consistent_ground_truth,
+)
 from slam.threads import frame_loop_threads
 from slam.types import DataError, Fingerprinter, Frame, pose_error, transform_points
 from slam.viz import Visualizer
@@ -87,7 +92,12 @@ class RelocalizationPipeline:
         )  # fmt: skip
         odometry = Odometry(self.config.odometry, self.config.data)
         continuity = ScanContinuity(self.config.odometry)
-        gt = ground_truth_in_map_frame(self.log, self.prior_map.manifest, first_pose(self.prior_map))
+        map_first_pose = first_pose(self.prior_map)
+        gt = ground_truth_in_map_frame(self.log, self.prior_map.manifest, map_first_pose)
+        # The truth as the map's ATE places it (best fit); anchored at the map's first frame where that is unknown.
+        map_T_truth = None if gt is None else best_fit_alignment(self.prior_map, map_first_pose)
+        if map_T_truth is not None:
+            gt = map_T_truth @ gt
         self.visualizer.log_map_cloud(self.prior_map.map_cloud)
         self.visualizer.log_keyframes(self.prior_map.keyframe_poses)
         states, indices, stamps, travelled, distance = [], [], [], [], 0.0
@@ -136,8 +146,10 @@ class RelocalizationPipeline:
             travelled=np.array(travelled),
             gt_poses=None if gt is None else gt[indices],
         )
-        keyframe_gt = None if gt is None else keyframe_ground_truth(self.prior_map, first_pose(self.prior_map))
+        keyframe_gt = None if gt is None else keyframe_ground_truth(self.prior_map, map_first_pose)
         if keyframe_gt is not None:
+            if map_T_truth is not None:
+                keyframe_gt = map_T_truth @ keyframe_gt
             result.map_consistent_gt_poses = map_consistent_ground_truth(
                 result.gt_poses, self.prior_map.keyframe_poses, keyframe_gt
             )

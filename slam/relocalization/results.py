@@ -35,7 +35,7 @@ class RelocResult:
     fingerprint_distance: np.ndarray
     mcl_seconds: np.ndarray  # per searching frame
     travelled: np.ndarray  # odometry distance from the first frame, metres
-    gt_poses: np.ndarray | None = None
+    gt_poses: np.ndarray | None = None  # map frame, by the map's best-fit alignment (slam.sim.truth)
     map_consistent_gt_poses: np.ndarray | None = None  # GT through the nearest keyframe (slam.sim.truth)
     summary: dict = field(default_factory=dict)
 

@@ -2,7 +2,8 @@
 
 A simulated log stores its poses relative to its own first frame (KITTI's convention) and the world pose of that
 frame, ``world_T_origin``, in ``sim.json`` at its root. A map's frame is the first frame its mapping run read.
-These functions bring a query log's truth, and the truth of the map's keyframes, into that frame.
+These functions bring a query log's truth, and the truth of the map's keyframes, into that frame, and give the
+best-fit alignment of that truth onto the map's trajectory (the one the map's ATE uses).
 """
 
 from __future__ import annotations
@@ -103,6 +104,35 @@ def keyframe_ground_truth(prior_map, map_first_pose: np.ndarray | None) -> np.nd
     frames = selection.indices(len(source_log.gt_poses))[np.asarray(prior_map.keyframe_frames, int)]
     world_T_origin = np.asarray(read_sim_info(source)["world_T_origin"], float)
     return map_T_world @ world_T_origin @ source_log.gt_poses[frames]
+
+
+def best_fit_alignment(prior_map, map_first_pose: np.ndarray | None) -> np.ndarray | None:
+    """map_T_truth: the rigid transform that brings the truth in the map frame (the functions above, anchored at
+    the map's first frame) onto the map's own trajectory by the best fit of all its frames, the alignment of the
+    map's ATE (``slam.metrics.absolute_trajectory_error``). A drifted map is off its first-frame anchoring the
+    more the farther from its start; compared after this alignment, errors against the truth are the map's ATE
+    residuals plus the localizer's own. None: unknown (not simulated, or no per-frame poses)."""
+    from slam.datasets import open_drive_log
+    from slam.metrics import absolute_trajectory_error
+
+    source = map_source_path(prior_map.manifest)
+    map_T_world = _map_T_world(prior_map.manifest, map_first_pose)
+    if source is None or map_T_world is None:
+        return None
+    try:
+        source_log = open_drive_log(source)
+        frame_poses = prior_map.frame_poses
+    except (DataError, OSError):
+        return None
+    if source_log.gt_poses is None:
+        return None
+    selection = FrameRange.parse(prior_map.manifest.get("created", {}).get("frame_range"))
+    frames = selection.indices(len(source_log.gt_poses))
+    if len(frames) != len(frame_poses):
+        return None
+    world_T_origin = np.asarray(read_sim_info(source)["world_T_origin"], float)
+    truth = map_T_world @ world_T_origin @ source_log.gt_poses[frames]
+    return inv(absolute_trajectory_error(truth, frame_poses).alignment)
 
 
 def map_consistent_ground_truth(gt: np.ndarray, keyframe_poses: np.ndarray, keyframe_gt: np.ndarray) -> np.ndarray:
