@@ -1,5 +1,6 @@
 """End to end: a short simulated drive around a block, mapped into a prior map with loop closures."""
 
+import json
 import re
 from pathlib import Path
 
@@ -81,6 +82,8 @@ def test_map_has_every_file(mapped):
     assert len(prior.map_cloud) > 1000
     assert len(prior.loops) == result.loops_accepted
     assert np.isfinite(result.metrics["ate_m"])
+    # The map quality without ground truth goes into the manifest as the result holds it.
+    assert prior.manifest["quality"] == json.loads(json.dumps(result.quality.summary()))
 
 
 def python_api_example(folder: Path) -> str:

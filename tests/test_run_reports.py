@@ -4,6 +4,7 @@ import re
 
 import numpy as np
 
+from slam.map_quality import FlaggedStretch, LoopResidual, MapQuality, RevisitResidual
 from slam.mapping import MappingResult
 from slam.relocalization import RelocResult, summarize
 from slam.run_reports import reloc_rows, write_demo_report, write_mapping_report, write_reloc_report
@@ -51,6 +52,20 @@ def test_mapping_report_has_table_and_trajectory_figure(tmp_path):
     header = next(line for line in text.splitlines() if "loops accepted" in line)
     values = text.splitlines()[text.splitlines().index(header) + 2]
     assert "ATE odometry (m)" in header and "| 1.2 |" in values and "| 1 |" in values  # one accepted loop
+
+
+def test_mapping_report_shows_the_map_quality_and_the_flagged_stretches(tmp_path):
+    result, gt = _mapping_result()
+    result.quality = MapQuality(
+        loops=[LoopResidual(9, 0, 1.25, 3.0)],
+        revisits=[RevisitResidual(9, 0, 0.5, 0.62, 0.8), RevisitResidual(8, 1, 0.4, 0.1, 0.9)],
+        flagged=[FlaggedStretch(8, 9, 32, 36, ("loop to keyframe 0: residual 1.25 m / 3.0 deg",))],
+        seconds=0.2,
+    )
+    text = write_mapping_report(tmp_path, result, gt).read_text()
+    assert "## Map quality (no ground truth)" in text and "| 0.36 |" in text  # consistency: mean of 0.62 and 0.1
+    assert "- frames 32-36 (keyframes 8-9): loop to keyframe 0: residual 1.25 m / 3.0 deg" in text
+    assert "| 36 | 0 | 1.25 | 3 |" in text  # the loop residual row: query frame, match frame, m, deg
 
 
 def test_reloc_report_and_rows(tmp_path):
