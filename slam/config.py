@@ -45,6 +45,12 @@ class OdometryConfig(Section):
     max_points_per_voxel: int = Field(20, description="KISS-ICP: points kept per local-map voxel")
     initial_threshold: float = Field(2.0, description="KISS-ICP: first correspondence threshold (m)")
     min_motion_th: float = Field(0.1, description="KISS-ICP: motion that updates the adaptive threshold, at least (m)")
+    threshold_range: float | None = Field(
+        30.0,
+        gt=0.0,
+        description="KISS-ICP adaptive threshold: the range at which a model deviation's rotation is measured (m); "
+        "None: data.max_range",
+    )
     deskew: bool = Field(True, description="undo the motion within each sweep where the log has per-point times")
     stamp_gap_factor: float = Field(
         1.5, gt=1.0, description="a frame this many median frame periods after the previous one: dropped frames"

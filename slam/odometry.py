@@ -32,6 +32,7 @@ from kiss_icp.config import KISSConfig
 from kiss_icp.kiss_icp import KissICP
 from kiss_icp.mapping import VoxelHashMap
 from kiss_icp.registration import Registration
+from kiss_icp.threshold import get_threshold_estimator
 from scipy.spatial.transform import Rotation
 
 from slam.config import DataConfig, OdometryConfig
@@ -183,6 +184,15 @@ class _KissICP(KissICP):
     def __init__(self, config: KISSConfig, odometry: OdometryConfig):
         super().__init__(config)
         self.registration = RegistrationRescue(self.registration, odometry)
+        if odometry.threshold_range is not None:
+            # KISS-ICP's adaptive threshold counts a model deviation's rotation as the displacement of a point at
+            # data.max_range. Most structure that registration matches lies far closer: at the full range, the
+            # constant-velocity guess's misses in the corners of a low-rate drive inflate the threshold for long
+            # after, and the wide correspondences let registration slip along the following streets. data.max_range
+            # also crops the scan, so the threshold gets its own copy of the config.
+            threshold_config = config.model_copy(deep=True)
+            threshold_config.data.max_range = odometry.threshold_range
+            self.adaptive_threshold = get_threshold_estimator(threshold_config)
 
     def voxelize(self, iframe):
         source, self.last_downsampled = super().voxelize(iframe)
