@@ -77,18 +77,17 @@ class MapQuality:
         residuals = np.array([r.residual_m for r in self.revisits if np.isfinite(r.residual_m)])
         loop_t = np.array([r.translation_m for r in self.loops])
         loop_r = np.array([r.rotation_deg for r in self.loops])
-        stat = lambda values, f: round(float(f(values)), 4) if len(values) else None  # noqa: E731
         return {
-            "consistency_m": stat(residuals, np.mean),
+            "consistency_m": _statistic(residuals, np.mean),
             "revisit_pairs": len(self.revisits),
             "revisit_candidates": self.revisit_candidates,
-            "revisit_residual_median_m": stat(residuals, np.median),
-            "revisit_residual_max_m": stat(residuals, np.max),
-            "revisit_matched_share": stat(np.array([r.matched_share for r in self.revisits]), np.mean),
+            "revisit_residual_median_m": _statistic(residuals, np.median),
+            "revisit_residual_max_m": _statistic(residuals, np.max),
+            "revisit_matched_share": _statistic(np.array([r.matched_share for r in self.revisits]), np.mean),
             "loops": len(self.loops),
-            "loop_residual_median_m": stat(loop_t, np.median),
-            "loop_residual_max_m": stat(loop_t, np.max),
-            "loop_residual_max_deg": stat(loop_r, np.max),
+            "loop_residual_median_m": _statistic(loop_t, np.median),
+            "loop_residual_max_m": _statistic(loop_t, np.max),
+            "loop_residual_max_deg": _statistic(loop_r, np.max),
             "flagged_stretches": [
                 {
                     "keyframes": [s.first_keyframe, s.last_keyframe],
@@ -100,6 +99,10 @@ class MapQuality:
             "thresholds": self.thresholds,
             "seconds": round(self.seconds, 3),
         }
+
+
+def _statistic(values: np.ndarray, reduce) -> float | None:
+    return round(float(reduce(values)), 4) if len(values) else None
 
 
 def loop_residuals(poses: np.ndarray, loops: Sequence[LoopClosure]) -> list[LoopResidual]:
