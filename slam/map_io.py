@@ -4,7 +4,8 @@ Layout (``MAP_FORMAT_VERSION`` 3), every file listed with its sha256 in ``manife
 
 - ``manifest.json``   format version, config, fingerprint method and weights sha256, units "m",
                       frames "world_T_lidar", creation info, the sessions (drive logs, in the order they
-                      joined the map: input, frame range, frames, keyframes, time), file checksums (written last)
+                      joined the map: input, frame range, frames, keyframes, time), map quality
+                      (``slam.map_quality``), file checksums (written last)
 - ``graph.g2o``       the optimized pose graph (keyframe nodes, odometry and loop edges; one odometry chain per
                       session, sessions tied by loops)
 - ``keyframes.npz``   ids (K,), poses (K,4,4) optimized world_T_lidar, stamps (K,), frames (K,) input frame indices
@@ -302,6 +303,7 @@ def save_prior_map(
     keyframe_sessions: np.ndarray | None = None,
     map_cloud: np.ndarray | None = None,
     creation: dict | None = None,
+    quality: dict | None = None,
     overwrite: bool = False,
 ) -> Path:
     """Write the prior map folder atomically; returns its path.
@@ -311,7 +313,8 @@ def save_prior_map(
     frame, left out of poses_tum.txt), and its manifest entry is ``creation``'s input path, frame range, skipped
     frames and seconds. Several: ``sessions`` in join order and ``keyframe_sessions`` (K,) the session of each
     keyframe. ``map_cloud`` defaults to the submaps merged at ``config.map.map_voxel``; ``creation`` adds to the
-    manifest's creation info (input path, frame range, ...).
+    manifest's creation info (input path, frame range, ...). ``quality``: the manifest's ``quality`` section
+    (``slam.map_quality.MapQuality.summary``), left out when None.
     """
     path = Path(path)
     if not keyframes:
@@ -396,6 +399,7 @@ def save_prior_map(
                 }
                 for k, session in enumerate(sessions)
             ],
+            **({"quality": quality} if quality is not None else {}),
             "config": config.model_dump(mode="json"),
             "files": {name: _sha256(tmp / name) for name in files},
         }

@@ -28,6 +28,7 @@ from slam.map_io import (
     loop_from_row,
     save_prior_map,
 )
+from slam.map_quality import MapQuality, assess_map
 from slam.mapping import Mapper, MappingResult
 from slam.pose_graph import PoseGraph, load_g2o
 from slam.relocalization.pipeline import submap_source
@@ -315,6 +316,8 @@ class ExtendingMapper(Mapper):
         sessions = reanchored_sessions(self.prior, poses[:offset]) + [Session({}, result.poses, result.stamps)]
         self.joined = JoinedMap(keyframes, self.graph, joint.loops, sessions, joint.sessions)
         result.keyframes, result.loops = keyframes, joint.loops
+        with self.timed("map quality"):
+            result.quality = assess_joined_map(self.joined, self.config, self.verifier)
         return result
 
 
@@ -344,13 +347,26 @@ def merge_maps(a: PriorMap, b: PriorMap, config: PipelineConfig, fingerprinter: 
     return JoinedMap(keyframes, graph, joint.loops, sessions, joint.sessions)
 
 
+def assess_joined_map(joined: JoinedMap, config: PipelineConfig, verifier: LoopVerifier) -> MapQuality:
+    """``slam.map_quality.assess_map`` over every session of a joined map: revisits across sessions are scored too
+    (normals estimated for keyframes of maps that stored none)."""
+    keyframes = joined.keyframes
+    return assess_map(
+        np.stack([kf.pose for kf in keyframes]), [kf.submap for kf in keyframes],
+        [verifier.normals(kf.submap) if kf.normals is None else kf.normals for kf in keyframes],
+        joined.loops, np.array([kf.frame_index for kf in keyframes]), config.quality,
+    )  # fmt: skip
+
+
 def save_joined_map(
     path: Path, joined: JoinedMap, config: PipelineConfig, fingerprinter: Fingerprinter, creation: dict,
     overwrite: bool = False,
 ) -> Path:  # fmt: skip
-    """Write a joined map (``slam.map_io.save_prior_map``: atomically, every session)."""
+    """Write a joined map (``slam.map_io.save_prior_map``: atomically, every session, with its quality)."""
+    quality = assess_joined_map(joined, config, LoopVerifier(config.verification))
     return save_prior_map(
         path, keyframes=joined.keyframes, graph=joined.graph, loops=joined.loops, config=config,
         fingerprint_method=fingerprinter.method, weights_sha256=fingerprinter.weights_sha256,
-        sessions=joined.sessions, keyframe_sessions=joined.keyframe_sessions, creation=creation, overwrite=overwrite,
+        sessions=joined.sessions, keyframe_sessions=joined.keyframe_sessions, creation=creation,
+        quality=quality.summary(), overwrite=overwrite,
     )  # fmt: skip

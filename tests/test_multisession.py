@@ -106,6 +106,9 @@ def test_extending_places_the_later_drive_in_the_map_frame(extended):
         assert is_true_loop(truth, (loop.match, loop.query, loop.match_T_query)), f"false loop {loop}"
     rows = extended_map.loops
     assert {(row["query_session"], row["match_session"]) for row in rows} >= {(1, 0)}
+    # The quality of the joined map: session 1 re-drives session 0, so revisits across the sessions are scored.
+    quality = extended_map.manifest["quality"]
+    assert quality["revisit_pairs"] > 0 and quality["consistency_m"] is not None, quality
 
 
 def test_relocalizing_in_the_extended_map_uses_the_later_session(extended, tmp_path):
@@ -178,6 +181,7 @@ def test_merge_joins_overlapping_maps_and_refuses_other_towns(town, elsewhere, t
     assert merged.exit_code == 0, merged.output
     merged_map = load_prior_map(tmp_path / "m")
     assert len(merged_map.sessions) == 2 and merged_map.manifest["counts"]["keyframes"] == len(merged_map)
+    assert merged_map.manifest["quality"]["revisit_pairs"] > 0
     origin = first_pose(merged_map)
     truth = keyframe_ground_truth(merged_map, origin)
     inter = [row for row in merged_map.loops if row["query_session"] != row["match_session"]]
