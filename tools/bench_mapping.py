@@ -237,7 +237,7 @@ def main() -> None:
         "--rerun", nargs="*", default=[], choices=SYSTEMS, help="recompute these systems' cached figures"
     )
     parser.add_argument("--sensor", default="hdl64")
-    parser.add_argument("--method", default="locnet", help="fingerprint method (locnet needs data/locnet_weights.pt)")
+    parser.add_argument("--method", default="locnet", help="fingerprint method (locnet: the shipped weights)")
     parser.add_argument("--out", type=Path, default=OUTPUT / "bench_mapping.md")
     args = parser.parse_args()
     command = "tools/bench_mapping.py " + " ".join(sys.argv[1:])
