@@ -1,4 +1,7 @@
-"""LocNet checkpoints: weights plus everything needed to use them (config, input shape, calibration).
+"""LocNet checkpoints: weights plus everything needed to use them (config, input shapes, calibration).
+
+``model.method`` says which network the weights are for (``locnet`` or ``locnet++``); a LocNet++ checkpoint
+also records the shape of its polar grid (the Scan Context grid, ``locnet.baselines.scan_context``).
 
 The weights file stays small (the shipped one is what `load_fingerprinter` reads); the optimizer state needed
 to resume training goes to a sidecar ``<name>.resume.pt`` next to it.
@@ -12,9 +15,10 @@ from pathlib import Path
 
 import torch
 
+from locnet.baselines import scan_context as sc
 from locnet.config import ModelConfig, RepresentationConfig, TrainConfig
 from locnet.errors import InputError
-from locnet.model import LocNet
+from locnet.model import build_model
 
 FORMAT_VERSION = 1
 
@@ -33,8 +37,12 @@ class Checkpoint:
     def input_shape(self) -> tuple[int, int]:
         return (self.representation.rings, self.representation.buckets)
 
-    def build_model(self) -> LocNet:
-        model = LocNet(self.model_config, self.input_shape)
+    @property
+    def polar_shape(self) -> tuple[int, int]:
+        return (sc.RINGS, sc.SECTORS)
+
+    def build_model(self) -> torch.nn.Module:
+        model = build_model(self.model_config, self.input_shape, self.polar_shape)
         model.load_state_dict(self.state_dict)
         return model.eval()
 
@@ -50,7 +58,9 @@ def save_checkpoint(path: Path, checkpoint: Checkpoint, optimizer: torch.optim.O
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {
         "format_version": FORMAT_VERSION,
+        "method": checkpoint.model_config.method,
         "input_shape": list(checkpoint.input_shape),
+        "polar_shape": list(checkpoint.polar_shape) if checkpoint.model_config.method == "locnet++" else None,
         "representation": checkpoint.representation.model_dump(),
         "model": checkpoint.model_config.model_dump(),
         "train": checkpoint.train.model_dump(),
@@ -79,6 +89,9 @@ def load_checkpoint(path: Path) -> Checkpoint:
         raise InputError(f"{path}: not a LocNet checkpoint ({exc.__class__.__name__}: {first_line})") from None
     if not isinstance(raw, dict) or raw.get("format_version") != FORMAT_VERSION:
         raise InputError(f"{path}: not a LocNet checkpoint of format version {FORMAT_VERSION}")
+    polar = raw.get("polar_shape")
+    if polar is not None and tuple(polar) != (sc.RINGS, sc.SECTORS):
+        raise InputError(f"{path}: trained on {polar} polar grids, Scan Context's are {(sc.RINGS, sc.SECTORS)}")
     return Checkpoint(
         representation=RepresentationConfig(**raw["representation"]),
         model_config=ModelConfig(**raw["model"]),

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 
@@ -25,13 +27,36 @@ class ModelConfig(Section):
     """Siamese branch: conv 5x5 -> pool 2 -> conv 5x5 -> pool 2 -> FC -> fingerprint.
 
     The paper uses 50 and 100 channels; the defaults are 16 and 32, small enough to train on a few CPU cores.
+    ``locnet++`` adds a polar branch on the Scan Context grid (``locnet.model.LocNetPP``).
     """
 
+    method: Literal["locnet", "locnet++"] = Field(
+        "locnet", description="locnet: the paper's branch; locnet++: ring histograms plus a polar-grid branch"
+    )
     fingerprint_dim: int = Field(20, description="d: fingerprint dimension")
     conv1_channels: int = Field(16, description="channels of the first convolution (the paper: 50)")
     conv2_channels: int = Field(32, description="channels of the second convolution (the paper: 100)")
     hidden: int = Field(0, description="width of a hidden FC layer before the fingerprint (0: none)")
     input_scale: float = Field(100.0, description="the images are multiplied by this first, to O(1) bucket shares")
+    polar_channels: int = Field(16, description="locnet++: channels of the polar branch's convolutions")
+    polar_scale: float = Field(0.25, description="locnet++: the polar grid's heights (m) are multiplied by this first")
+
+
+class AugmentConfig(Section):
+    """Random changes to a training scan's points before its representation (domain randomization).
+
+    Each training scan is kept as simulated and ``copies`` more times with its own draw of every change below.
+    """
+
+    copies: int = Field(0, description="augmented copies of each training scan besides the clean one (0: none)")
+    range_noise: float = Field(0.03, description="sigma of the Gaussian noise added to each point's range (m)")
+    point_dropout: float = Field(0.3, description="at most this share of points is dropped at random")
+    ring_dropout: float = Field(0.1, description="each ring is dropped with this probability")
+    sector_probability: float = Field(0.5, description="probability that an azimuth sector is missing (occlusion)")
+    sector_max_deg: float = Field(60.0, description="largest missing azimuth sector (deg)")
+    tilt_deg: float = Field(2.0, description="pitch and roll drawn uniformly within +- this (deg)")
+    height_shift: float = Field(0.3, description="mount height shift drawn uniformly within +- this (m)")
+    random_yaw: bool = Field(True, description="turn each copy by a random heading (the polar grid's sectors move)")
 
 
 class TrainConfig(Section):
@@ -47,3 +72,7 @@ class TrainConfig(Section):
     validation_fraction: float = Field(0.1, description="share of each drive held out for validation (its end)")
     seed: int = Field(0, description="seed of pair mining, weight initialization and batch order")
     threads: int = Field(2, description="torch CPU threads")
+    hard_negatives: float = Field(
+        0.0, description="share of each step's negatives taken as the closest in fingerprint space (0: all random)"
+    )
+    augment: AugmentConfig = AugmentConfig()

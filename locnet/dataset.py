@@ -2,7 +2,8 @@
 
 A cache (.npz, one per drive log) holds ``images`` (n, N, b) float32, ``positions`` (n, 3) in its world's frame,
 ``stamps`` (n,) and ``world``, the name of the world the positions live in (logs of the same world share it, e.g.
-two sessions of one route, so their scans pair up). ``slam.representation_cache`` writes them from drive logs.
+two sessions of one route, so their scans pair up), and ``polar`` (n, rings, sectors), the Scan Context grids
+LocNet++ reads. ``slam.representation_cache`` writes them from drive logs.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ class TrainingSet:
     stamps: np.ndarray  # (n,)
     worlds: np.ndarray  # (n,) world name per scan
     logs: np.ndarray  # (n,) index of the cache each scan came from
+    polar: np.ndarray | None = None  # (n, rings, sectors) float32 Scan Context grids; None when a cache lacks them
 
     @classmethod
     def load(cls, caches: list[Path]) -> TrainingSet:
@@ -30,6 +32,7 @@ class TrainingSet:
             stamps=np.concatenate([p["stamps"] for p in parts]),
             worlds=np.concatenate([np.full(len(p["stamps"]), str(p["world"])) for p in parts]),
             logs=np.concatenate([np.full(len(p["stamps"]), k) for k, p in enumerate(parts)]),
+            polar=np.concatenate([p["polar"] for p in parts]) if all("polar" in p for p in parts) else None,
         )
 
     def __len__(self) -> int:

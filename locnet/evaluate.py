@@ -15,16 +15,19 @@ from locnet.baselines import scan_context as sc
 from locnet.baselines.esf import esf
 from locnet.baselines.fast_histogram import fast_histogram
 from locnet.baselines.spin_image import spin_image
-from locnet.inference import Fingerprinter, LocNetFingerprinter
+from locnet.inference import Fingerprinter, LocNetFingerprinter, LocNetPPFingerprinter
 from locnet.metrics import PRCurve, candidate_pairs, pair_curve
 
 HANDCRAFTED = {"fast-histogram": fast_histogram, "spin-image": spin_image, "esf": esf, "scan-context": sc.scan_context}
-LABELS = {"locnet": "LocNet", "fast-histogram": "Fast Histogram", "scan-context": "Scan Context",
+LABELS = {"locnet": "LocNet", "locnet++": "LocNet++", "fast-histogram": "Fast Histogram", "scan-context": "Scan Context",
           "spin-image": "Spin Image", "esf": "ESF"}  # fmt: skip
 
 
 def fingerprints_of(fingerprinter: Fingerprinter, method: str, descriptors: dict) -> np.ndarray:
-    """Descriptors the method compares: LocNet runs its network on the cached images; Scan Context keeps the grid."""
+    """Descriptors the method compares: LocNet runs its network on the cached images, LocNet++ on the images and
+    the Scan Context grids; Scan Context keeps the grid."""
+    if isinstance(fingerprinter, LocNetPPFingerprinter):
+        return fingerprinter.batch_representations(descriptors["locnet"], descriptors["scan-context"])
     if isinstance(fingerprinter, LocNetFingerprinter):
         return fingerprinter.batch_representations(descriptors["locnet"])
     return descriptors[method]
@@ -39,7 +42,9 @@ def within_drive_curves(fingerprinter: Fingerprinter, method: str, data: dict, d
 
 def cross_session_distances(fingerprinter, method, map_data, query_data) -> np.ndarray:
     """(queries, map) descriptor distances and (queries, map) metric distances."""
-    both = {k: np.concatenate([map_data[k], query_data[k]]) for k in ("locnet", method) if k in map_data}
+    both = {
+        k: np.concatenate([map_data[k], query_data[k]]) for k in {"locnet", "scan-context", method} if k in map_data
+    }
     descriptors = fingerprints_of(fingerprinter, method, both)
     n_map, n_query = len(map_data["stamps"]), len(query_data["stamps"])
     q, m = np.meshgrid(np.arange(n_query), np.arange(n_map), indexing="ij")

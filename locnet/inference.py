@@ -1,6 +1,7 @@
 """Fingerprinters: a scan's points (and ring ids) -> a fixed-length vector whose Euclidean distance ranks places.
 
-``load_fingerprinter("locnet")`` wraps the trained branch G_W (default: the weights shipped with the package);
+``load_fingerprinter("locnet")`` wraps the trained branch G_W (default: the weights shipped with the package),
+``load_fingerprinter("locnet++")`` LocNet++ (ring histograms plus the Scan Context grid, ``locnet.model.LocNetPP``);
 the handcrafted methods (fast-histogram, scan-context, spin-image, esf) share the same interface.
 """
 
@@ -19,12 +20,14 @@ from locnet.baselines.fast_histogram import fast_histogram
 from locnet.baselines.spin_image import spin_image
 from locnet.checkpoint import file_sha256, load_checkpoint
 from locnet.config import RepresentationConfig
+from locnet.errors import InputError
 from locnet.metrics import euclidean_pair_distances
 from locnet.representation import ring_histograms
 
 # Package data (pyproject.toml), so that every install has them; reproduce with tools/train_weights.sh.
 DEFAULT_WEIGHTS = files("locnet") / "weights" / "locnet_weights.pt"
-METHODS = ("locnet", "fast-histogram", "scan-context", "spin-image", "esf")
+DEFAULT_PP_WEIGHTS = files("locnet") / "weights" / "locnetpp_weights.pt"
+METHODS = ("locnet", "locnet++", "fast-histogram", "scan-context", "spin-image", "esf")
 
 
 class Fingerprinter:
@@ -48,6 +51,8 @@ class LocNetFingerprinter(Fingerprinter):
 
     def __init__(self, weights: Path, threads: int | None = None):
         checkpoint = load_checkpoint(weights)
+        if checkpoint.model_config.method != self.method:
+            raise InputError(f"{weights}: weights of {checkpoint.model_config.method}, not of {self.method}")
         self.model = checkpoint.build_model()
         self.representation: RepresentationConfig = checkpoint.representation
         self.dim = checkpoint.model_config.fingerprint_dim
@@ -71,6 +76,35 @@ class LocNetFingerprinter(Fingerprinter):
 
     def __call__(self, points: np.ndarray, ring: np.ndarray | None = None) -> np.ndarray:
         return self.batch_representations(self.representation_of(points, ring)[None])[0]
+
+
+class LocNetPPFingerprinter(LocNetFingerprinter):
+    """LocNet++: the fingerprint of a scan's ring histograms and Scan Context grid. The grid also gives the yaw
+    between two matched scans (``yaw_between``), which the rotation-invariant fingerprint cannot."""
+
+    method = "locnet++"
+
+    @torch.no_grad()
+    def batch_representations(self, images: np.ndarray, polar: np.ndarray, chunk: int = 512) -> np.ndarray:
+        """(n, N, b) ring-histogram images and (n, rings, sectors) Scan Context grids -> (n, d) fingerprints."""
+        images = torch.as_tensor(np.asarray(images, dtype=np.float32))
+        polar = torch.as_tensor(np.asarray(polar, dtype=np.float32))
+        if len(images) == 0:
+            return np.empty((0, self.dim), np.float32)
+        parts = zip(images.split(chunk), polar.split(chunk))
+        return torch.cat([self.model(image, grid) for image, grid in parts]).numpy()
+
+    def polar_of(self, points: np.ndarray) -> np.ndarray:
+        return sc.scan_context(points)
+
+    def __call__(self, points: np.ndarray, ring: np.ndarray | None = None) -> np.ndarray:
+        image = self.representation_of(points, ring)
+        return self.batch_representations(image[None], self.polar_of(points)[None])[0]
+
+    @staticmethod
+    def yaw_between(query_polar: np.ndarray, match_polar: np.ndarray) -> float:
+        """Yaw (rad) that turns the query scan onto the match (the best column shift of their grids)."""
+        return sc.yaw_between(query_polar, match_polar)
 
 
 class HandcraftedFingerprinter(Fingerprinter):
@@ -99,13 +133,18 @@ class ScanContextFingerprinter(Fingerprinter):
 def load_fingerprinter(
     method: str = "locnet", weights: Path | str | None = None, threads: int | None = None
 ) -> Fingerprinter:
-    """A fingerprinter by method name; ``weights`` None = ``DEFAULT_WEIGHTS``, ``threads`` torch's CPU threads
-    (both LocNet only)."""
-    if method == "locnet":
+    """A fingerprinter by method name; ``weights`` None = the shipped weights (``DEFAULT_WEIGHTS``,
+    ``DEFAULT_PP_WEIGHTS``), ``threads`` torch's CPU threads (both LocNet and LocNet++ only)."""
+    learned = {
+        "locnet": (LocNetFingerprinter, DEFAULT_WEIGHTS),
+        "locnet++": (LocNetPPFingerprinter, DEFAULT_PP_WEIGHTS),
+    }
+    if method in learned:
+        kind, default = learned[method]
         if weights:
-            return LocNetFingerprinter(Path(weights), threads)
-        with as_file(DEFAULT_WEIGHTS) as path:  # a real file also where the package is not one (a zip)
-            return LocNetFingerprinter(path, threads)
+            return kind(Path(weights), threads)
+        with as_file(default) as path:  # a real file also where the package is not one (a zip)
+            return kind(path, threads)
     if method == "scan-context":
         return ScanContextFingerprinter()
     handcrafted = {"fast-histogram": fast_histogram, "spin-image": spin_image, "esf": esf}

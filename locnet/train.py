@@ -15,13 +15,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from locnet.baselines import scan_context as sc
 from locnet.checkpoint import Checkpoint, load_checkpoint, resume_path, save_checkpoint
 from locnet.config import ModelConfig, RepresentationConfig, TrainConfig
 from locnet.dataset import TrainingSet
 from locnet.losses import contrastive_loss
 from locnet.metrics import candidate_pairs, euclidean_pair_distances, pair_curve
-from locnet.model import LocNet
+from locnet.model import build_model
 from locnet.pairs import mine_pairs
+
+
+def data_polar_shape(data: TrainingSet) -> tuple[int, int]:
+    """The polar grids' (rings, sectors); Scan Context's when the set has none (LocNet never reads them)."""
+    return tuple(data.polar.shape[1:]) if data.polar is not None else (sc.RINGS, sc.SECTORS)
 
 
 @dataclass
@@ -54,6 +60,8 @@ class Trainer:
         if data.images.shape[1:] != (representation.rings, representation.buckets):
             raise ValueError(f"cached images are {data.images.shape[1:]}, the representation config wants "
                              f"{(representation.rings, representation.buckets)}: rebuild the cache")  # fmt: skip
+        if model.method == "locnet++" and data.polar is None:
+            raise ValueError("locnet++ trains on polar grids and these caches have none: rebuild them")
         self.data, self.representation, self.model_config, self.config = data, representation, model, train
         self.exclude_window_s = exclude_window_s
         torch.set_num_threads(train.threads)
@@ -63,7 +71,8 @@ class Trainer:
         self.train_pairs = self._pairs(~self.val_mask, rng)
         self.val_pairs = self._pairs(self.val_mask, rng) if self.val_mask.any() else np.empty((0, 3), np.int64)
         self.images = torch.from_numpy(data.images)
-        self.branch = LocNet(model, (representation.rings, representation.buckets))
+        self.polar = torch.from_numpy(data.polar) if data.polar is not None else None
+        self.branch = build_model(model, (representation.rings, representation.buckets), data_polar_shape(data))
         self.optimizer = torch.optim.Adam(
             self.branch.parameters(), lr=train.learning_rate, weight_decay=train.weight_decay
         )
@@ -82,14 +91,32 @@ class Trainer:
         self.optimizer.load_state_dict(torch.load(resume_path(path), weights_only=True)["optimizer"])
         self.epoch, self.history = checkpoint.epoch, checkpoint.history
 
-    def _in_batch_negatives(self, scans: torch.Tensor, count: int, generator: torch.Generator) -> torch.Tensor:
-        """``count`` (a, b) rows of batch positions whose scans are negatives (far apart, or other worlds)."""
+    def fingerprints(self, scans: torch.Tensor) -> torch.Tensor:
+        """The branch's fingerprints of the scans at these indices."""
+        polar = self.polar[scans] if self.polar is not None else None
+        return self.branch(self.images[scans], polar)
+
+    def _in_batch_negatives(self, scans: torch.Tensor, count: int, generator: torch.Generator,
+                            fingerprints: torch.Tensor) -> torch.Tensor:  # fmt: skip
+        """``count`` (a, b) rows of batch positions whose scans are negatives (far apart, or other worlds).
+
+        A ``hard_negatives`` share of them are the negatives closest in fingerprint space (the ones the
+        network still confuses with a match), the rest are drawn at random among the others."""
         a, b = torch.triu_indices(len(scans), len(scans), 1)
         idx = scans.numpy()
         far = np.linalg.norm(self.data.positions[idx[a], :2] - self.data.positions[idx[b], :2], axis=1)
         negative = (far > self.config.negative_radius) | (self.data.worlds[idx[a]] != self.data.worlds[idx[b]])
         choice = torch.from_numpy(np.flatnonzero(negative))
-        choice = choice[torch.randperm(len(choice), generator=generator)[:count]]
+        hard = min(int(round(self.config.hard_negatives * count)), len(choice))
+        if hard:
+            with torch.no_grad():
+                gap = torch.linalg.vector_norm(fingerprints[a[choice]] - fingerprints[b[choice]], dim=1)
+            order = torch.argsort(gap)
+            rest = order[hard:]
+            choice = torch.cat([choice[order[:hard]], choice[rest[torch.randperm(len(rest), generator=generator)]]])
+        else:
+            choice = choice[torch.randperm(len(choice), generator=generator)]
+        choice = choice[:count]
         return torch.stack([a[choice], b[choice]], dim=1)
 
     def train_epoch(self, on_batch: Callable[[], None] | None = None) -> float:
@@ -108,10 +135,10 @@ class Trainer:
         steps = positives.split(per_step)
         for batch in steps:
             scans = batch.reshape(-1)
+            fingerprints = self.fingerprints(scans)
             negatives = self._in_batch_negatives(
-                scans, int(round(self.config.negatives_per_positive * len(batch))), generator
+                scans, int(round(self.config.negatives_per_positive * len(batch))), generator, fingerprints
             )
-            fingerprints = self.branch(self.images[scans])
             first = torch.cat([torch.arange(0, len(scans), 2), negatives[:, 0]])
             second = torch.cat([torch.arange(1, len(scans), 2), negatives[:, 1]])
             similar = torch.cat([torch.ones(len(batch)), torch.zeros(len(negatives))])
@@ -133,7 +160,7 @@ class Trainer:
             return float("nan"), float("nan"), float("nan")
         self.branch.eval()
         members = np.flatnonzero(self.val_mask)
-        fingerprints = torch.cat([self.branch(self.images[b]) for b in torch.from_numpy(members).split(256)])
+        fingerprints = torch.cat([self.fingerprints(b) for b in torch.from_numpy(members).split(256)])
         row = np.full(len(self.data), -1)
         row[members] = np.arange(len(members))
         pairs = torch.from_numpy(self.val_pairs)

@@ -36,21 +36,33 @@ def ring_key(descriptor: np.ndarray) -> np.ndarray:
 
 def pair_distances(descriptors: np.ndarray, i: np.ndarray, j: np.ndarray, chunk: int = 20000) -> np.ndarray:
     """Column-shift Scan Context distance for the pairs (i, j) of (n, rings, sectors) descriptors."""
+    out = np.empty(len(i), dtype=np.float32)
+    for s, mean_cos in _shift_similarities(descriptors, i, j, chunk):
+        out[s : s + len(mean_cos)] = 1.0 - mean_cos.max(axis=1)
+    return out
+
+
+def yaw_between(query: np.ndarray, match: np.ndarray) -> float:
+    """Yaw (rad, [0, 2 pi)) that turns the query scan onto the match scan: the column shift of the best
+    alignment (a point at azimuth a in the query lies near a + yaw in the match)."""
+    _, mean_cos = next(_shift_similarities(np.stack([query, match]), np.array([0]), np.array([1])))
+    return float(np.argmax(mean_cos[0]) * 2 * np.pi / np.shape(query)[-1])
+
+
+def _shift_similarities(descriptors: np.ndarray, i: np.ndarray, j: np.ndarray, chunk: int = 20000):
+    """Yields (start, (pairs, sectors) mean cosine similarity at every column shift) for chunks of the pairs."""
     descriptors = np.asarray(descriptors, dtype=np.float64)
     sectors = descriptors.shape[-1]
     norms = np.linalg.norm(descriptors, axis=1, keepdims=True)  # per column
     unit = np.divide(descriptors, norms, out=np.zeros_like(descriptors), where=norms > 0)
     spectrum = np.fft.rfft(unit, axis=-1)
     occupied = np.fft.rfft((norms[:, 0] > 0).astype(np.float64), axis=-1)
-    out = np.empty(len(i), dtype=np.float32)
     for s in range(0, len(i), chunk):
         a, b = i[s : s + chunk], j[s : s + chunk]
         # correlation[k, shift] = sum over columns c of <unit_a[:, c], unit_b[:, c + shift]>
         similarity = np.fft.irfft((np.conj(spectrum[a]) * spectrum[b]).sum(axis=1), n=sectors, axis=-1)
         both = np.fft.irfft(np.conj(occupied[a]) * occupied[b], n=sectors, axis=-1)
-        mean_cos = similarity / np.maximum(np.rint(both), 1.0)
-        out[s : s + chunk] = 1.0 - mean_cos.max(axis=1)
-    return out
+        yield s, similarity / np.maximum(np.rint(both), 1.0)
 
 
 def distance(a: np.ndarray, b: np.ndarray) -> float:

@@ -1,4 +1,5 @@
-"""``locnet-slam train``: train LocNet's siamese network on drive logs with ground truth."""
+"""``locnet-slam train``: train LocNet's (or LocNet++'s, ``model.method``) siamese network on drive logs with
+ground truth."""
 
 from __future__ import annotations
 
@@ -47,7 +48,8 @@ def command(
     config_path: Path | None = ConfigOption,
     sets: list[str] | None = SetOption,
 ) -> None:
-    """Train LocNet (contrastive loss on mined pairs) and write a calibrated, resumable checkpoint."""
+    """Train LocNet or LocNet++ (--set model.method=locnet++; contrastive loss on mined pairs) and write a
+    calibrated, resumable checkpoint."""
     from locnet.dataset import TrainingSet
     from locnet.train import Trainer
     from slam.datasets.base import FrameRange
@@ -70,7 +72,8 @@ def command(
             task = bar.add_task(f"representations {path.name}", total=len(indices))
             caches.append(run_guarded(cache_representations, log, config.representation, cache or DEFAULT_CACHE,
                                       indices, lambda: bar.advance(task), config.data.on_bad_frame,
-                                      lambda index, error: skipped.append(f"frame {index} skipped: {error}")))  # fmt: skip
+                                      lambda index, error: skipped.append(f"frame {index} skipped: {error}"),
+                                      config.train.augment))  # fmt: skip
             bar.update(task, completed=len(indices))
     prepared = time.perf_counter()
     try:
@@ -83,7 +86,9 @@ def command(
     positives = int(trainer.train_pairs[:, 2].sum())
     console.print(f"{len(trainer.data)} scans, {len(trainer.train_pairs)} training pairs ({positives} positive), "
                   f"{len(trainer.val_pairs)} validation pairs")  # fmt: skip
-    table = Table("epoch", "train loss", "val loss", "val F1max", "threshold", title=f"LocNet training -> {out}")
+    table = Table(
+        "epoch", "train loss", "val loss", "val F1max", "threshold", title=f"{config.model.method} training -> {out}"
+    )
     with ProgressBar() as bar:
         task = bar.add_task("training", total=trainer.batches_per_epoch * max(total_epochs - trainer.epoch, 0))
 
