@@ -74,8 +74,12 @@ class LocNetFingerprinter(Fingerprinter):
             return np.empty((0, self.dim), np.float32)
         return torch.cat([self.model(part) for part in images.split(chunk)]).numpy()
 
+    def infer(self, representation: np.ndarray) -> np.ndarray:
+        """The fingerprint of one scan's ``representation_of``."""
+        return self.batch_representations(representation[None])[0]
+
     def __call__(self, points: np.ndarray, ring: np.ndarray | None = None) -> np.ndarray:
-        return self.batch_representations(self.representation_of(points, ring)[None])[0]
+        return self.infer(self.representation_of(points, ring))
 
 
 class LocNetPPFingerprinter(LocNetFingerprinter):
@@ -94,12 +98,13 @@ class LocNetPPFingerprinter(LocNetFingerprinter):
         parts = zip(images.split(chunk), polar.split(chunk))
         return torch.cat([self.model(image, grid) for image, grid in parts]).numpy()
 
-    def polar_of(self, points: np.ndarray) -> np.ndarray:
-        return sc.scan_context(points)
+    def representation_of(self, points: np.ndarray, ring: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """The network's two inputs: the ring-histogram image and the Scan Context grid (its yaw reference)."""
+        return ring_histograms(points, ring, self.representation), sc.scan_context(points)
 
-    def __call__(self, points: np.ndarray, ring: np.ndarray | None = None) -> np.ndarray:
-        image = self.representation_of(points, ring)
-        return self.batch_representations(image[None], self.polar_of(points)[None])[0]
+    def infer(self, representation: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        image, polar = representation
+        return self.batch_representations(image[None], polar[None])[0]
 
     @staticmethod
     def yaw_between(query_polar: np.ndarray, match_polar: np.ndarray) -> float:

@@ -158,8 +158,12 @@ class GraphConfig(Section):
 
 class MapConfig(Section):
     map_voxel: float = Field(0.5, description="voxel size of the global map cloud (m)")
-    fingerprint_method: str = Field("locnet", description="locnet | fast-histogram | scan-context | spin-image | esf")
-    weights: Path | None = Field(None, description="LocNet weights file; None: the weights shipped with locnet")
+    fingerprint_method: str = Field(
+        "locnet", description="locnet | locnet++ | fast-histogram | scan-context | spin-image | esf"
+    )
+    weights: Path | None = Field(
+        None, description="LocNet or LocNet++ weights file; None: the weights shipped with locnet"
+    )
 
 
 class RelocConfig(Section):

@@ -11,7 +11,8 @@ Protocol (documented choices):
 - Table I/II: exhaustive matching of all scan pairs of one drive except those closer in time than
   ``eval.exclude_window_s``; a pair is a true match when the poses are within p metres; a pair is predicted a
   match when D_W <= tau; F1max over all tau. Scan Context uses its own column-shift distance, the other
-  methods the Euclidean distance of their fingerprints.
+  methods the Euclidean distance of their fingerprints. LocNet++ reads the cached ring histograms and Scan
+  Context grids, so it needs no simulation of its own.
 - YQ21-like column: map = session 0, queries = session 1 of trajectory 00 with ``eval.cross_session_sensor``
   (VLP-16); all query x map pairs are compared (different drives: no time window).
 - Fig. 4: map = session 0, queries = session 1 of 00 (HDL-64). A query is localized when its nearest map
@@ -104,13 +105,15 @@ class EvaluationResult:
 class Evaluation:
     """The paper's evaluation as a recipe: simulate (cached) -> describe -> match -> tables and figures."""
 
-    def __init__(self, config, weights: Path | None = None, cache_dir: Path | None = None):
+    def __init__(self, config, weights: Path | None = None, cache_dir: Path | None = None,
+                 pp_weights: Path | None = None):  # fmt: skip
+        """``weights``: LocNet's, ``pp_weights``: LocNet++'s (None: the shipped ones)."""
         self.config = config
         self.eval = config.eval
         self.cache_dir = Path(cache_dir or DEFAULT_CACHE)
+        learned = {"locnet": weights, "locnet++": pp_weights}
         self.fingerprinters = {
-            m: load_fingerprinter(m, weights if m == "locnet" else None, config.train.threads)
-            for m in self.eval.methods
+            m: load_fingerprinter(m, learned.get(m), config.train.threads) for m in self.eval.methods
         }
         locnet = self.fingerprinters.get("locnet")
         self.representation = locnet.representation if locnet else config.representation

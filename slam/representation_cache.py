@@ -4,8 +4,9 @@ A cache (.npz) holds one log's N x b images and Scan Context grids (LocNet++'s s
 positions, stamps and the name of its world (logs of the same world share the ground-truth frame, e.g.
 sessions 0 and 1 of one route), so training never re-reads or re-simulates scans. With augmentation
 (``AugmentConfig.copies`` > 0) every scan is followed by its augmented copies (``locnet.augment``): same
-position and stamp, seeded by the log's name and the scan's index, so a rebuild gives the same set. It also records the frames skipped as bad (``data.on_bad_frame=skip``), so that a run
-reusing the cache reports them again and a run in ``error`` mode still refuses them.
+position and stamp, seeded by the log's path and the scan's index, so a rebuild gives the same set. A cache
+also records the frames skipped as bad (``data.on_bad_frame=skip``), so that a run reusing the cache reports
+them again and a run in ``error`` mode still refuses them.
 """
 
 from __future__ import annotations
@@ -96,7 +97,7 @@ def cache_representations(
     for index, frame in iter_frames(log, on_bad_frame, indices, on_skip=skip):
         variants = [frame]
         for copy in range(copies):
-            rng = np.random.default_rng([zlib.crc32(Path(log.path).name.encode()), int(index), copy])
+            rng = np.random.default_rng([zlib.crc32(str(Path(log.path).resolve()).encode()), int(index), copy])
             points, ring = augment_scan(frame.points, frame.ring, augment, rng)
             variants.append(Frame(points, frame.stamp, ring=ring, source=frame.source))
         for variant in variants:

@@ -34,6 +34,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from locnet.evaluate import LABELS
 from locnet.index import FingerprintIndex
 from slam.benchmarks.harness import (
     OdometryRun,
@@ -49,7 +50,7 @@ from slam.benchmarks.harness import (
 from slam.benchmarks.peers import PEERS
 from slam.config import PipelineConfig, load_config, save_config
 from slam.datasets.base import SubsetLog
-from slam.fingerprints import frame_representation, load_fingerprinter
+from slam.fingerprints import load_fingerprinter
 from slam.map_io import load_prior_map
 from slam.mapping import MappingPipeline, MappingResult
 from slam.pose_graph import PoseGraph
@@ -60,6 +61,7 @@ from slam.verification import LoopVerifier
 
 OUTPUT = Path("tools/output")  # the source tree's results folder, relative to the working directory
 SENSOR_PERIOD_MS = 100.0  # HDL-64 at 10 Hz
+REPRESENTATIONS = {"locnet": "ring histograms", "locnet++": "ring histograms + Scan Context grid"}
 
 
 @dataclass(frozen=True)
@@ -202,9 +204,9 @@ def stage_section(mode: Mode, config, fingerprinter, log, reloc_log, out_dir: Pa
     kiss_median, _ = median_p95(kiss.frame_ms)
 
     images_ms, images = timings_ms(
-        lambda frame: frame_representation(frame, fingerprinter.representation), (log[i] for i in range(len(log)))
+        lambda frame: fingerprinter.representation_of(frame.points, frame.ring), (log[i] for i in range(len(log)))
     )
-    inference_ms, fingerprints = timings_ms(lambda image: fingerprinter.batch_representations(image[None])[0], images)
+    inference_ms, fingerprints = timings_ms(fingerprinter.infer, [(image,) for image in images])
 
     map_dir = out_dir / "map"
     mapping, map_rss = peak_rss(MappingPipeline(log, config, fingerprinter, out=map_dir).run)
@@ -238,9 +240,9 @@ def stage_section(mode: Mode, config, fingerprinter, log, reloc_log, out_dir: Pa
     )
     rows = [
         ("KISS-ICP frame (baseline)", "every frame", kiss.frame_ms),
-        ("representation (ring histograms)", "every keyframe / reloc frame", images_ms),
+        (f"representation ({REPRESENTATIONS[fingerprinter.method]})", "every keyframe / reloc frame", images_ms),
         (
-            f"fingerprint inference (LocNet, {fingerprinter.dim}-d, 1 scan)",
+            f"fingerprint inference ({LABELS[fingerprinter.method]}, {fingerprinter.dim}-d, 1 scan)",
             "every keyframe / reloc frame",
             inference_ms,
         ),

@@ -19,6 +19,8 @@ Examples:
   locnet-slam evaluate --out eval_quick/ --set eval.sequences=[06] --set eval.frame_step=10
 
   locnet-slam evaluate --out eval_w/ --weights my_weights.pt --cache /data/locnet-cache
+
+  locnet-slam evaluate --out eval_pp/ --set 'eval.methods=[locnet++,locnet,scan-context]'
 """
 
 
@@ -28,6 +30,9 @@ def command(
     ),
     weights: Path | None = typer.Option(
         None, "--weights", help="LocNet weights (default: the weights shipped with locnet)."
+    ),
+    pp_weights: Path | None = typer.Option(
+        None, "--pp-weights", help="LocNet++ weights (default: the shipped ones; with eval.methods naming locnet++)."
     ),
     cache: Path | None = typer.Option(
         None, "--cache", help="Cache of simulated-drive descriptors (default ~/.cache/locnet-slam)."
@@ -42,7 +47,7 @@ def command(
 
     config = make_config(config_path, sets)
     try:
-        evaluation = run_guarded(Evaluation, config, weights, cache)
+        evaluation = run_guarded(Evaluation, config, weights, cache, pp_weights)
     except ValueError as exc:
         fail(str(exc))
     started = time.perf_counter()

@@ -34,7 +34,9 @@ Examples:
 def command(
     data: Path = typer.Argument(..., help="Drive log (any format the loaders read)."),
     out: Path = typer.Option(..., "--out", "-o", help="Output .npy, (scans, d) float32."),
-    method: str = typer.Option("locnet", "--method", help="locnet | fast-histogram | scan-context | spin-image | esf"),
+    method: str = typer.Option(
+        "locnet", "--method", help="locnet | locnet++ | fast-histogram | scan-context | spin-image | esf"
+    ),
     frames: str | None = FramesOption,
     weights: Path | None = typer.Option(
         None, "--weights", help="LocNet weights (default: the weights shipped with locnet)."

@@ -61,7 +61,7 @@ def command(
     sets: list[str] | None = SetOption,
     weights: Path | None = typer.Option(None, "--weights", "-w", help="LocNet weights (default: the shipped ones)."),
     method: str | None = typer.Option(
-        None, "--method", help="Fingerprints: locnet | fast-histogram | scan-context | spin-image | esf."
+        None, "--method", help="Fingerprints: locnet | locnet++ | fast-histogram | scan-context | spin-image | esf."
     ),
     rerun: str = RerunOption,
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing prior map at --out."),
