@@ -27,7 +27,8 @@ class ModelConfig(Section):
     """Siamese branch: conv 5x5 -> pool 2 -> conv 5x5 -> pool 2 -> FC -> fingerprint.
 
     The paper uses 50 and 100 channels; the defaults are 16 and 32, small enough to train on a few CPU cores.
-    ``locnet++`` adds a polar branch on the Scan Context grid (``locnet.model.LocNetPP``).
+    ``locnet++`` (``locnet.model.LocNetPP``) uses the same channel counts for 1D convolutions of the histograms
+    and adds a polar branch on the Scan Context grid.
     """
 
     method: Literal["locnet", "locnet++"] = Field(
@@ -38,7 +39,10 @@ class ModelConfig(Section):
     conv2_channels: int = Field(32, description="channels of the second convolution (the paper: 100)")
     hidden: int = Field(0, description="width of a hidden FC layer before the fingerprint (0: none)")
     input_scale: float = Field(100.0, description="the images are multiplied by this first, to O(1) bucket shares")
-    polar_channels: int = Field(16, description="locnet++: channels of the polar branch's convolutions")
+    polar_channels: int = Field(32, description="locnet++: channels of the polar branch's first convolution")
+    polar_frequencies: int = Field(
+        0, description="locnet++: also the magnitudes of the first this many azimuth frequencies (0: max, mean only)"
+    )
     polar_scale: float = Field(0.25, description="locnet++: the polar grid's heights (m) are multiplied by this first")
 
 

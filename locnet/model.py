@@ -38,41 +38,36 @@ class LocNet(nn.Module):
         return self.head(self.features(images * self.input_scale))
 
 
-class CircularConv(nn.Module):
-    """3x3 convolution of a (rings x sectors) grid: zero padding across rings, circular across sectors (the
-    sector axis is a circle), so a yaw by whole sectors shifts the output by as many columns."""
-
-    def __init__(self, inputs: int, outputs: int):
-        super().__init__()
-        self.conv = nn.Conv2d(inputs, outputs, 3)
-
-    def forward(self, grid: torch.Tensor) -> torch.Tensor:
-        grid = nn.functional.pad(grid, (1, 1, 0, 0), mode="circular")
-        return self.conv(nn.functional.pad(grid, (0, 0, 1, 1)))
-
-
 class LocNetPP(nn.Module):
-    """LocNet++: LocNet's ring-histogram features next to a polar branch on the Scan Context grid.
+    """LocNet++: a ring-histogram branch next to a polar branch on the Scan Context grid, one FC head.
 
-    Polar branch: circular convolutions (equivariant to a yaw by whole sectors), then max and mean over the
-    sector axis per channel and ring (invariant to it). Both feature vectors go through one fully connected
-    head to the d-dim fingerprint, so the fingerprint is rotation invariant by construction, like LocNet's,
-    up to the sector quantization of the grid.
+    Both branches take the rings as channels (1D convolutions: a fraction of the cost of LocNet's 2D ones, which
+    matters on a few CPU cores). The histogram branch convolves along the buckets; the polar branch along the
+    sectors, with circular padding (the sector axis is a circle), so a yaw by whole sectors shifts its output by
+    as many columns, and then takes the max and the mean over the sectors and, with ``polar_frequencies``, the
+    magnitudes of the lowest nonzero azimuth frequencies of each channel (a shift changes only their phase,
+    and they keep what the max and the mean lose: how the channel varies around the sensor). The fingerprint is therefore
+    rotation invariant by construction, like LocNet's, up to the sector quantization of the grid.
     """
 
     def __init__(self, config: ModelConfig, input_shape: tuple[int, int], polar_shape: tuple[int, int]):
         super().__init__()
         self.input_shape, self.polar_shape = tuple(input_shape), tuple(polar_shape)
         self.input_scale, self.polar_scale = config.input_scale, config.polar_scale
-        self.histograms = LocNet(config, input_shape).features
-        c = config.polar_channels
+        self.frequencies = config.polar_frequencies
+        c1, c2, cp = config.conv1_channels, config.conv2_channels, config.polar_channels
+        self.histograms = nn.Sequential(
+            nn.Conv1d(self.input_shape[0], c1, 5), nn.ReLU(), nn.MaxPool1d(2),
+            nn.Conv1d(c1, c2, 5), nn.ReLU(), nn.MaxPool1d(2),
+            nn.Flatten(),
+        )  # fmt: skip
         self.polar = nn.Sequential(
-            CircularConv(1, c // 2), nn.ReLU(), CircularConv(c // 2, c), nn.ReLU(),
-            nn.MaxPool2d((2, 1)), CircularConv(c, c), nn.ReLU(),
+            nn.Conv1d(self.polar_shape[0], cp, 5, padding=2, padding_mode="circular"), nn.ReLU(),
+            nn.Conv1d(cp, 2 * cp, 5, padding=2, padding_mode="circular"), nn.ReLU(),
+            nn.Conv1d(2 * cp, 2 * cp, 3, padding=1, padding_mode="circular"), nn.ReLU(),
         )  # fmt: skip
         with torch.no_grad():
-            flat = self.histograms(torch.zeros(1, 1, *self.input_shape)).shape[1]
-            flat += 2 * self.polar(torch.zeros(1, 1, *self.polar_shape))[..., 0].numel()
+            flat = self.histograms(torch.zeros(1, *self.input_shape)).shape[1] + 2 * cp * (2 + self.frequencies)
         head: list[nn.Module] = []
         if config.hidden:
             head += [nn.Linear(flat, config.hidden), nn.ReLU()]
@@ -82,12 +77,12 @@ class LocNetPP(nn.Module):
 
     def forward(self, images: torch.Tensor, polar: torch.Tensor) -> torch.Tensor:
         """(n, N, b) ring histograms and (n, rings, sectors) polar grids -> (n, d) fingerprints."""
-        if images.dim() == 3:
-            images = images.unsqueeze(1)
-        if polar.dim() == 3:
-            polar = polar.unsqueeze(1)
-        grid = self.polar(polar * self.polar_scale)  # (n, c, rings', sectors)
-        pooled = torch.cat([grid.amax(dim=-1).flatten(1), grid.mean(dim=-1).flatten(1)], dim=1)
+        sectors = self.polar(polar * self.polar_scale)  # (n, channels, sectors)
+        pooled = [sectors.amax(dim=-1), sectors.mean(dim=-1)]
+        if self.frequencies:
+            spectrum = torch.fft.rfft(sectors, dim=-1, norm="forward")[..., 1 : 1 + self.frequencies]
+            pooled.append(spectrum.abs().flatten(1))
+        pooled = torch.cat(pooled, dim=1)
         return self.head(torch.cat([self.histograms(images * self.input_scale), pooled], dim=1))
 
 

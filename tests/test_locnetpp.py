@@ -14,7 +14,7 @@ from locnet.inference import load_fingerprinter
 from locnet.model import LocNetPP
 from locnet.representation import ring_histograms
 
-PP_MODEL = ModelConfig(method="locnet++", fingerprint_dim=8, conv1_channels=4, conv2_channels=8, polar_channels=8)
+PP_MODEL = ModelConfig(method="locnet++", fingerprint_dim=8, conv1_channels=8, conv2_channels=8, polar_channels=8)
 
 
 def street_scan(seed: int, rings: int = 16) -> tuple[np.ndarray, np.ndarray]:

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 import locnet
-from locnet.inference import DEFAULT_WEIGHTS
+from locnet.inference import DEFAULT_PP_WEIGHTS, DEFAULT_WEIGHTS
 
 
 def test_no_locnet_module_imports_slam():
@@ -32,7 +32,8 @@ def test_shipped_weights_are_declared_package_data():
     package = Path(locnet.__file__).parent
     assert all((package / name).is_file() for name in declared), declared
     assert Path(str(DEFAULT_WEIGHTS)) == package / "weights" / "locnet_weights.pt"
-    assert "weights/locnet_weights.pt" in declared
+    assert Path(str(DEFAULT_PP_WEIGHTS)) == package / "weights" / "locnetpp_weights.pt"
+    assert {"weights/locnet_weights.pt", "weights/locnetpp_weights.pt"} <= set(declared)
 
 
 def test_cli_registers_every_command_module():
