@@ -269,7 +269,8 @@ class EvalConfig(Section):
     )
     frame_step: int = Field(5, description="evaluate every n-th scan of each trajectory")
     methods: list[str] = Field(
-        ["locnet", "fast-histogram", "scan-context", "spin-image", "esf"], description="fingerprint methods compared"
+        ["locnet++", "locnet", "fast-histogram", "scan-context", "spin-image", "esf"],
+        description="fingerprint methods compared",
     )
     cross_session_sensor: str = Field(
         "vlp16", description="sensor of the cross-session setting (map: session 0, queries: session 1)"

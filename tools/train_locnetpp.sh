@@ -22,9 +22,12 @@ simulate 32 hdl64 0 0.3; simulate 32 vlp16 1 1.0
 simulate 33 vlp16 0 0.3; simulate 33 vlp16 1 1.0
 simulate 34 os1-128 0 0.3; simulate 34 hdl64 2 1.5
 simulate 35 hdl64 0 0.3; simulate 35 os1-128 1 1.0
+simulate 36 hdl64 0 0.3; simulate 36 hdl64 1 2.0
+simulate 37 hdl64 0 0.3; simulate 37 vlp16 1 1.0
+simulate 38 os1-128 0 0.3; simulate 38 hdl64 1 1.5
 OUT=locnet/weights/locnetpp_weights.pt
 "$SLAM" train "${DATA[@]}" --out "$OUT" --set model.method=locnet++ --set model.fingerprint_dim=32 \
-  --set model.conv1_channels=32 --set model.conv2_channels=32 --set model.hidden=128 --set train.hard_negatives=0.5 \
-  --set train.augment.copies=1 --set train.max_positives=6000 --set train.epochs=6 --set train.learning_rate=0.002 \
-  --set train.threads=1
+  --set model.conv1_channels=32 --set model.conv2_channels=32 --set model.hidden=128 --set model.polar_frequencies=8 \
+  --set train.hard_negatives=0.5 --set train.augment.copies=1 --set train.max_positives=11000 --set train.epochs=8 \
+  --set train.learning_rate=0.002 --set train.threads=1
 rm -f "${OUT%.pt}.resume.pt"   # optimizer state for --resume: not shipped
