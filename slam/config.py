@@ -159,7 +159,7 @@ class GraphConfig(Section):
 class MapConfig(Section):
     map_voxel: float = Field(0.5, description="voxel size of the global map cloud (m)")
     fingerprint_method: str = Field(
-        "locnet", description="locnet | locnet++ | fast-histogram | scan-context | spin-image | esf"
+        "locnet++", description="locnet++ | locnet (the paper's) | fast-histogram | scan-context | spin-image | esf"
     )
     weights: Path | None = Field(
         None, description="LocNet or LocNet++ weights file; None: the weights shipped with locnet"

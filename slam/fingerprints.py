@@ -43,7 +43,7 @@ class FrameFingerprinter:
         return getattr(self.fingerprinter, name)
 
 
-def load_fingerprinter(method: str = "locnet", weights: Path | str | None = None, config=None) -> FrameFingerprinter:
+def load_fingerprinter(method: str = "locnet++", weights: Path | str | None = None, config=None) -> FrameFingerprinter:
     """A Frame fingerprinter by method name; ``weights`` None = the weights shipped with locnet (LocNet only);
     ``config`` (a PipelineConfig) supplies ``train.threads`` for torch."""
     threads = config.train.threads if config is not None else None

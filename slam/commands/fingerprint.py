@@ -34,12 +34,14 @@ Examples:
 def command(
     data: Path = typer.Argument(..., help="Drive log (any format the loaders read)."),
     out: Path = typer.Option(..., "--out", "-o", help="Output .npy, (scans, d) float32."),
-    method: str = typer.Option(
-        "locnet", "--method", help="locnet | locnet++ | fast-histogram | scan-context | spin-image | esf"
+    method: str | None = typer.Option(
+        None,
+        "--method",
+        help="locnet++ (default: map.fingerprint_method) | locnet | fast-histogram | scan-context | spin-image | esf",
     ),
     frames: str | None = FramesOption,
     weights: Path | None = typer.Option(
-        None, "--weights", help="LocNet weights (default: the weights shipped with locnet)."
+        None, "--weights", help="LocNet or LocNet++ weights (default: the weights shipped with locnet)."
     ),
     config_path: Path | None = ConfigOption,
     sets: list[str] | None = SetOption,
@@ -50,6 +52,7 @@ def command(
     from slam.fingerprints import load_fingerprinter
 
     config = make_config(config_path, sets)
+    method = method or config.map.fingerprint_method
     try:
         fingerprinter = run_guarded(load_fingerprinter, method, weights, config)
         log = run_guarded(open_drive_log, data, config.data)

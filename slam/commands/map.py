@@ -59,9 +59,13 @@ def command(
     frames: str | None = FramesOption,
     config: Path | None = ConfigOption,
     sets: list[str] | None = SetOption,
-    weights: Path | None = typer.Option(None, "--weights", "-w", help="LocNet weights (default: the shipped ones)."),
+    weights: Path | None = typer.Option(
+        None, "--weights", "-w", help="LocNet or LocNet++ weights (default: the shipped ones)."
+    ),
     method: str | None = typer.Option(
-        None, "--method", help="Fingerprints: locnet | locnet++ | fast-histogram | scan-context | spin-image | esf."
+        None,
+        "--method",
+        help="Fingerprints: locnet++ (default) | locnet | fast-histogram | scan-context | spin-image | esf.",
     ),
     rerun: str = RerunOption,
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing prior map at --out."),

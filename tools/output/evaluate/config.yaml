@@ -26,6 +26,11 @@ odometry:
   max_rotation_rate_deg: 180.0
   match_distance: 1.0
   max_unmatched_fraction: 0.5
+  rescue: true
+  rescue_unmatched_fraction: 0.35
+  rescue_yaw_step_deg: 5.0
+  rescue_yaw_steps: 3
+  rescue_min_improvement: 0.05
 keyframes:
   distance: 3.0
   rotation_deg: 15.0
@@ -39,11 +44,15 @@ representation:
   z_min: -3.0
   rings: 64
 model:
+  method: locnet
   fingerprint_dim: 20
   conv1_channels: 16
   conv2_channels: 32
   hidden: 0
   input_scale: 100.0
+  polar_channels: 32
+  polar_frequencies: 0
+  polar_scale: 0.25
 train:
   margin: 12.0
   positive_radius: 3.0
@@ -57,6 +66,17 @@ train:
   validation_fraction: 0.1
   seed: 0
   threads: 2
+  hard_negatives: 0.0
+  augment:
+    copies: 0
+    range_noise: 0.03
+    point_dropout: 0.3
+    ring_dropout: 0.1
+    sector_probability: 0.5
+    sector_max_deg: 60.0
+    tilt_deg: 2.0
+    height_shift: 0.3
+    random_yaw: true
 loops:
   exclude_recent_distance: 30.0
   top_k: 5
@@ -64,6 +84,7 @@ loops:
   max_verifications: 3
   min_loop_interval: 3
 verification:
+  background: false
   yaw_steps: 36
   yaw_hypotheses: 2
   coarse_samples: 2000
@@ -160,6 +181,7 @@ eval:
   - 08
   frame_step: 5
   methods:
+  - locnet++
   - locnet
   - fast-histogram
   - scan-context
