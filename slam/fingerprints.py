@@ -44,7 +44,7 @@ class FrameFingerprinter:
 
 
 def load_fingerprinter(method: str = "locnet++", weights: Path | str | None = None, config=None) -> FrameFingerprinter:
-    """A Frame fingerprinter by method name; ``weights`` None = the weights shipped with locnet (LocNet only);
-    ``config`` (a PipelineConfig) supplies ``train.threads`` for torch."""
+    """A Frame fingerprinter by method name (default LocNet++); ``weights`` None = the weights shipped with locnet
+    (LocNet and LocNet++ only); ``config`` (a PipelineConfig) supplies ``train.threads`` for torch."""
     threads = config.train.threads if config is not None else None
     return FrameFingerprinter(inference.load_fingerprinter(method, weights, threads))
