@@ -46,8 +46,8 @@ class LocNetPP(nn.Module):
     sectors, with circular padding (the sector axis is a circle), so a yaw by whole sectors shifts its output by
     as many columns, and then takes the max and the mean over the sectors and, with ``polar_frequencies``, the
     magnitudes of the lowest nonzero azimuth frequencies of each channel (a shift changes only their phase,
-    and they keep what the max and the mean lose: how the channel varies around the sensor). The fingerprint is therefore
-    rotation invariant by construction, like LocNet's, up to the sector quantization of the grid.
+    and they keep what the max and the mean lose: how the channel varies around the sensor). The fingerprint
+    is therefore rotation invariant by construction, like LocNet's, up to the sector quantization of the grid.
     """
 
     def __init__(self, config: ModelConfig, input_shape: tuple[int, int], polar_shape: tuple[int, int]):
