@@ -14,7 +14,9 @@ from locnet.inference import load_fingerprinter
 from locnet.model import LocNetPP
 from locnet.representation import ring_histograms
 
-PP_MODEL = ModelConfig(method="locnet++", fingerprint_dim=8, conv1_channels=8, conv2_channels=8, polar_channels=8)
+PP_MODEL = ModelConfig(
+    method="locnet++", fingerprint_dim=8, conv1_channels=8, conv2_channels=8, polar_channels=8, polar_frequencies=4
+)
 
 
 def street_scan(seed: int, rings: int = 16) -> tuple[np.ndarray, np.ndarray]:
@@ -171,3 +173,17 @@ def test_cache_holds_polar_grids_and_augmented_copies(tmp_path):
     assert np.array_equal(augmented["images"][[0, 3]], clean["images"])
     assert np.array_equal(augmented["positions"][[0, 1, 2]], clean["positions"][[0, 0, 0]])
     assert not np.array_equal(augmented["polar"][1], augmented["polar"][0])
+
+
+def test_shipped_locnetpp_weights_load_and_are_rotation_invariant():
+    fingerprinter = load_fingerprinter("locnet++")  # the default weights, package data
+    assert fingerprinter.method == "locnet++" and np.isfinite(fingerprinter.suggested_threshold)
+    points, ring = street_scan(5, rings=64)
+    reference = fingerprinter(points, ring)
+    whole = fingerprinter(turned(points, 12.0 + 1e-3), ring)  # two whole sectors (off the sector borders)
+    assert np.linalg.norm(whole - reference) < 1e-3 * np.linalg.norm(reference)
+    for yaw in (17.0, 95.0):  # within the loop-candidate threshold the weights were calibrated to, by far
+        assert (
+            np.linalg.norm(fingerprinter(turned(points, yaw), ring) - reference)
+            < 0.2 * fingerprinter.suggested_threshold
+        )
