@@ -191,8 +191,12 @@ class QualityConfig(Section):
 
 class MapConfig(Section):
     map_voxel: float = Field(0.5, description="voxel size of the global map cloud (m)")
-    fingerprint_method: str = Field("locnet", description="locnet | fast-histogram | scan-context | spin-image | esf")
-    weights: Path | None = Field(None, description="LocNet weights file; None: the weights shipped with locnet")
+    fingerprint_method: str = Field(
+        "locnet++", description="locnet++ | locnet (the paper's) | fast-histogram | scan-context | spin-image | esf"
+    )
+    weights: Path | None = Field(
+        None, description="LocNet or LocNet++ weights file; None: the weights shipped with locnet"
+    )
 
 
 class RelocConfig(Section):
@@ -298,7 +302,8 @@ class EvalConfig(Section):
     )
     frame_step: int = Field(5, description="evaluate every n-th scan of each trajectory")
     methods: list[str] = Field(
-        ["locnet", "fast-histogram", "scan-context", "spin-image", "esf"], description="fingerprint methods compared"
+        ["locnet++", "locnet", "fast-histogram", "scan-context", "spin-image", "esf"],
+        description="fingerprint methods compared",
     )
     cross_session_sensor: str = Field(
         "vlp16", description="sensor of the cross-session setting (map: session 0, queries: session 1)"
