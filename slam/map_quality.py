@@ -72,6 +72,13 @@ class MapQuality:
         residuals = [r.residual_m for r in self.revisits if np.isfinite(r.residual_m)]
         return float(np.mean(residuals)) if residuals else float("nan")
 
+    def headline(self) -> str:
+        """One line for summary tables."""
+        flagged = f"{len(self.flagged)} flagged stretches"
+        if not np.isfinite(self.consistency_m):
+            return f"no revisit to score (a drive that never returns), {flagged}"
+        return f"consistency {self.consistency_m:.3f} m over {len(self.revisits)} revisit pairs, {flagged}"
+
     def summary(self) -> dict:
         """The manifest's ``quality`` section (docs/map-format.md)."""
         residuals = np.array([r.residual_m for r in self.revisits if np.isfinite(r.residual_m)])

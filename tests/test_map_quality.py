@@ -8,7 +8,7 @@ from test_mapping import block_route
 from slam.config import load_config
 from slam.geometry import first_point_per_voxel
 from slam.keyframes import KeyframeSelector
-from slam.map_quality import assess_map, revisit_pairs
+from slam.map_quality import MapQuality, RevisitResidual, assess_map, revisit_pairs
 from slam.odometry import deskew_scan
 from slam.pose_graph import PoseGraph
 from slam.sim.routes import load_route
@@ -89,3 +89,12 @@ def test_a_corrupted_loop_scores_worse_and_its_stretch_is_flagged(block_keyframe
     assert flagged and any("loop to keyframe" in reason for reason in flagged[0].reasons), voted.flagged
     summary = bad.summary()
     assert summary["revisit_pairs"] == len(bad.revisits) > 0 and summary["flagged_stretches"]
+
+
+def test_headline_says_when_no_revisit_was_scored():
+    assert (
+        MapQuality([], [], [], 0.0).headline()
+        == "no revisit to score (a drive that never returns), 0 flagged stretches"
+    )
+    scored = MapQuality([], [RevisitResidual(9, 2, 1.0, 0.1, 0.9), RevisitResidual(12, 3, 1.0, 0.3, 0.8)], [], 0.0)
+    assert scored.headline() == "consistency 0.200 m over 2 revisit pairs, 0 flagged stretches"

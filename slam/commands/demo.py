@@ -147,9 +147,7 @@ def _summary_table(map_result, reloc_results, seconds) -> Table:
     if m:
         table.add_row("ATE RMSE", f"SLAM {m['ate_m']:.2f} m vs KISS-ICP odometry {m['ate_odometry_m']:.2f} m")
     if map_result.quality is not None:
-        q = map_result.quality
-        table.add_row("map quality (no truth)", f"consistency {q.consistency_m:.3f} m over {len(q.revisits)} revisit "
-                      f"pairs, {len(q.flagged)} flagged stretches")  # fmt: skip
+        table.add_row("map quality (no truth)", map_result.quality.headline())
     for row in reloc_rows(reloc_results):
         start = row.pop("start (route pose)")
         table.add_row(f"relocalize from route pose {start}", ", ".join(f"{k} {v}" for k, v in row.items()))

@@ -55,12 +55,7 @@ def summary_table(result, out: Path, joined=None) -> Table:
     else:
         table.add_row("ATE", "no ground truth in this log")
     if result.quality is not None:
-        quality = result.quality
-        table.add_row(
-            "map consistency (no truth)",
-            f"{quality.consistency_m:.3f} m over {len(quality.revisits)} revisits, {len(quality.flagged)} flagged "
-            "stretches (report.md)",
-        )
+        table.add_row("map quality (no truth)", f"{result.quality.headline()} (report.md)")
     table.add_row("rate", f"{result.hz:.1f} Hz ({result.seconds:.1f} s)")
     slowest = sorted(result.timings.items(), key=lambda kv: -kv[1])[:4]
     table.add_row("time by stage", ", ".join(f"{name} {seconds:.1f} s" for name, seconds in slowest))
