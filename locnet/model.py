@@ -9,6 +9,16 @@ from torch import nn
 from locnet.config import ModelConfig
 
 
+def fingerprint_head(features: int, config: ModelConfig) -> nn.Sequential:
+    """Flattened features -> the fingerprint: an optional hidden layer, then a linear map to its dimension."""
+    head: list[nn.Module] = []
+    if config.hidden:
+        head += [nn.Linear(features, config.hidden), nn.ReLU()]
+        features = config.hidden
+    head.append(nn.Linear(features, config.fingerprint_dim))
+    return nn.Sequential(*head)
+
+
 class LocNet(nn.Module):
     """conv 5x5 -> max-pool 2 -> conv 5x5 -> max-pool 2 -> fully connected -> d-dim fingerprint G_W(R)."""
 
@@ -24,12 +34,7 @@ class LocNet(nn.Module):
         )  # fmt: skip
         with torch.no_grad():
             flat = self.features(torch.zeros(1, 1, *self.input_shape)).shape[1]
-        head: list[nn.Module] = []
-        if config.hidden:
-            head += [nn.Linear(flat, config.hidden), nn.ReLU()]
-            flat = config.hidden
-        head.append(nn.Linear(flat, config.fingerprint_dim))
-        self.head = nn.Sequential(*head)
+        self.head = fingerprint_head(flat, config)
 
     def forward(self, images: torch.Tensor, polar: torch.Tensor | None = None) -> torch.Tensor:
         """(n, N, b) or (n, 1, N, b) images -> (n, d) fingerprints (``polar`` is LocNet++'s input, unused)."""
@@ -68,12 +73,7 @@ class LocNetPP(nn.Module):
         )  # fmt: skip
         with torch.no_grad():
             flat = self.histograms(torch.zeros(1, *self.input_shape)).shape[1] + 2 * cp * (2 + self.frequencies)
-        head: list[nn.Module] = []
-        if config.hidden:
-            head += [nn.Linear(flat, config.hidden), nn.ReLU()]
-            flat = config.hidden
-        head.append(nn.Linear(flat, config.fingerprint_dim))
-        self.head = nn.Sequential(*head)
+        self.head = fingerprint_head(flat, config)
 
     def forward(self, images: torch.Tensor, polar: torch.Tensor) -> torch.Tensor:
         """(n, N, b) ring histograms and (n, rings, sectors) polar grids -> (n, d) fingerprints."""
