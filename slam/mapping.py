@@ -157,10 +157,7 @@ class Mapper:
         keyframe_poses = np.stack([kf.pose for kf in self.keyframes])
         poses = frame_poses_from_keyframes(odometry, keyframe_frames, self.graph.odometry_poses, keyframe_poses)
         with self.timed("map quality"):
-            quality = assess_map(
-                keyframe_poses, [kf.submap for kf in self.keyframes], [kf.normals for kf in self.keyframes],
-                self.loops, keyframe_frames, self.config.quality,
-            )  # fmt: skip
+            quality = self._assess(keyframe_poses, keyframe_frames)
         return MappingResult(
             frames=self.frames,
             keyframes=self.keyframes,
@@ -175,6 +172,13 @@ class Mapper:
             stamps=np.array(self.stamps),
             quality=quality,
         )
+
+    def _assess(self, keyframe_poses: np.ndarray, keyframe_frames: np.ndarray) -> MapQuality | None:
+        """The map's quality without ground truth, from the optimized keyframes."""
+        return assess_map(
+            keyframe_poses, [kf.submap for kf in self.keyframes], [kf.normals for kf in self.keyframes],
+            self.loops, keyframe_frames, self.config.quality,
+        )  # fmt: skip
 
     def close(self) -> None:
         """Stop the verification worker (``finish`` does; for a run abandoned before it)."""

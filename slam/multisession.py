@@ -290,6 +290,9 @@ class ExtendingMapper(Mapper):
         with self.timed("inter-session loops"):
             self.linker.link(len(self.prior) + keyframe.id, keyframe, self.graph.pose(keyframe.id), self.travelled)
 
+    def _assess(self, keyframe_poses: np.ndarray, keyframe_frames: np.ndarray) -> MapQuality | None:
+        return None  # the drive alone is not the map: ``finish`` assesses the joined one
+
     def finish(self) -> MappingResult:
         result = super().finish()
         if not self.linker.placed:
