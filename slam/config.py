@@ -105,8 +105,8 @@ class OdometryConfig(Section):
     rescue_min_improvement: float = Field(
         0.05,
         ge=0.0,
-        description="an alternative replaces the constant-velocity result when it leaves this much less unmatched "
-        "(and no more than max_unmatched_fraction)",
+        description="an alternative replaces the constant-velocity result when it leaves this much less of the scan "
+        "unmatched by KISS-ICP's local map (and no more than max_unmatched_fraction)",
     )
 
 

@@ -19,7 +19,7 @@ KISS-ICP registers each scan from one initial guess, the constant-velocity one. 
 5 Hz log, dropped frames) the turn rate changes a lot between frames at corner entries and exits, the guess
 misses by several degrees and ICP can stop in a wrong minimum, which then sits in its local map for good.
 ``RegistrationRescue`` checks each result against the previous scan and, when it fits poorly, retries from
-other guesses (see there).
+other guesses and keeps the one that fits KISS-ICP's local map best (see there).
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ from kiss_icp.kiss_icp import KissICP
 from kiss_icp.mapping import VoxelHashMap
 from kiss_icp.registration import Registration
 from kiss_icp.threshold import get_threshold_estimator
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from slam.config import DataConfig, OdometryConfig
@@ -98,7 +99,7 @@ def deskew_scan(
 @dataclass(frozen=True)
 class Rescue:
     """A frame whose constant-velocity registration fit poorly and that another initial guess registered better.
-    Fits: the share of the scan farther than ``match_distance`` from the previous scan (``ScanContinuity``)."""
+    Fits: the share of the scan farther than ``match_distance`` from KISS-ICP's local map (``MapFit``)."""
 
     stamp: float
     guess: str  # the initial guess that won: "no motion", "last good velocity", "yaw +5 deg", ...
@@ -111,7 +112,8 @@ class RegistrationRescue:
     frame with its constant-velocity guess and then updates its adaptive threshold, local map and velocity with
     the pose it gets back. Here that result is checked against the previous scan first (one kd-tree query); when
     too much of the scan lands away from it, ICP runs again from ``guesses`` (set per frame by ``Odometry``) and
-    from yaw steps around the constant-velocity guess, and the best fit goes back to KISS-ICP. The trials only
+    from yaw steps around the constant-velocity guess, and the one that fits the local map best goes back to
+    KISS-ICP. The trials only
     read the local map, so KISS-ICP's state sees one registration per frame, as ever."""
 
     def __init__(self, registration: Registration, config: OdometryConfig):
@@ -120,7 +122,8 @@ class RegistrationRescue:
         self.previous = ScanContinuity(config)  # the previous frame's scan, placed by its pose
         self.guesses: dict[str, np.ndarray] = {}  # name -> world pose: this frame's other initial guesses
         self.unmatched = 0.0  # this frame's fit, as returned
-        self.rescue: tuple[str, float] | None = None  # this frame's winning guess and the fit it replaced
+        # this frame's winning guess, and the fits (against the local map) of the result it replaced and of its own
+        self.rescue: tuple[str, float, float] | None = None
 
     def align_points_to_map(
         self,
@@ -148,26 +151,47 @@ class RegistrationRescue:
             **self.guesses,
             **{f"yaw {yaw:+g} deg": initial_guess @ _yawed(yaw) for yaw in sorted(yaws + [-y for y in yaws], key=abs)},
         }
-        # To win, a trial must fit clearly better, and not be a failed registration itself (a scene that jumped
-        # farther than any guess reaches can fit a turned pose slightly better).
-        to_beat = min(self.unmatched - config.rescue_min_improvement, config.max_unmatched_fraction)
-        best = (to_beat, None, pose)
+        # The trials are judged against KISS-ICP's local map, not the previous scan: in an open scene the previous
+        # scan's sparse distant points judged a start from "no motion" better than the true motion (simulated KITTI
+        # 06, frame 697), and that wrong pose then sat in the local map for good. A trial must fit clearly better,
+        # and not be a failed registration itself (a scene that jumped farther than any guess reaches can fit a
+        # turned pose slightly better).
+        local_map = MapFit(voxel_map, config.match_distance)
+        unmatched = local_map.unmatched(points, pose)
+        best = (min(unmatched - config.rescue_min_improvement, config.max_unmatched_fraction), None, pose)
         for name, guess in guesses.items():
             if np.allclose(guess, initial_guess, atol=1e-6):
                 continue  # the same start gives the same result
             trial = align(guess)
-            unmatched = self.previous.fraction(points, trial)
-            if unmatched < best[0]:
-                best = (unmatched, name, trial)
+            trial_unmatched = local_map.unmatched(points, trial)
+            if trial_unmatched < best[0]:
+                best = (trial_unmatched, name, trial)
         if best[1] is not None:
-            self.rescue = (best[1], self.unmatched)
-            self.unmatched, pose = best[0], best[2]
+            self.rescue = (best[1], unmatched, best[0])
+            pose = best[2]
+            self.unmatched = self.previous.fraction(points, pose)
         return pose
 
     def remember(self, scan: np.ndarray, pose: np.ndarray) -> None:
         """The registered frame's scan (KISS-ICP's map voxels) and pose: the next frame's previous scan."""
         if self.config.rescue:
             self.previous.remember(scan, pose)
+
+
+class MapFit:
+    """``unmatched(points, pose)``: the share of a scan (sensor frame, placed by ``pose``) farther than ``distance`` from
+    the points of KISS-ICP's local map. One kd-tree over the map, built only for a frame whose registration is in
+    doubt (~100k points, tens of milliseconds)."""
+
+    def __init__(self, voxel_map: VoxelHashMap, distance: float):
+        self.tree = cKDTree(voxel_map.point_cloud(), balanced_tree=False, compact_nodes=False)
+        self.distance = distance
+
+    def unmatched(self, points: np.ndarray, pose: np.ndarray) -> float:
+        if not len(points):
+            return 0.0
+        distances, _ = self.tree.query(transform_points(pose, points), distance_upper_bound=self.distance)
+        return float(np.mean(np.isinf(distances)))
 
 
 def _yawed(degrees: float) -> np.ndarray:
@@ -259,13 +283,12 @@ class Odometry:
         registration = self._registration
         self.rescue = None
         if registration.rescue is not None:
-            guess, before = registration.rescue
-            self.rescue = Rescue(stamp, guess, before, registration.unmatched)
+            self.rescue = Rescue(stamp, *registration.rescue)
             self.rescues.append(self.rescue)
             logger.info(
                 "odometry rescued at stamp %.3f s: the constant-velocity registration left %.0f%% of the scan "
-                "unmatched, a start from %s %.0f%%",
-                stamp, 100 * before, guess, 100 * registration.unmatched,
+                "unmatched by the local map, a start from %s %.0f%%",
+                stamp, 100 * self.rescue.unmatched_before, self.rescue.guess, 100 * self.rescue.unmatched_after,
             )  # fmt: skip
         if registration.unmatched <= self.odometry_config.rescue_unmatched_fraction:
             self._good_motion = (self._icp.last_delta, elapsed)

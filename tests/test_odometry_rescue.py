@@ -8,6 +8,7 @@ import pytest
 from slam.config import load_config
 from slam.datasets.base import FrameRange, SubsetLog
 from slam.datasets.registry import open_drive_log
+from slam.metrics import absolute_trajectory_error
 from slam.odometry import Odometry, Rescue
 from slam.odometry_health import OdometryHealth
 from slam.sim import simulate_drive
@@ -81,3 +82,15 @@ def test_rescues_are_reported_with_their_frames():
     assert len(rescued) == 2, rescued
     assert rescued[0].startswith("frames 4-6:") and "66%" in rescued[0] and "yaw -10 deg, no motion" in rescued[0]
     assert rescued[1].startswith("frame 8:") and "68%" in rescued[1]
+
+
+def test_an_open_scene_is_not_rescued_into_standing_still(tmp_path, shared_file):
+    # Simulated scans on the real KITTI 06 trajectory, route poses 680-719: an open square whose distant points are
+    # sparse. Judged against the previous scan alone, trials from "no motion" and small yaws fitted better than the
+    # true motion there, and three wrong rescues put this stretch's odometry ~1 m off (ATE 0.98 m; the whole drive
+    # ended 50 m off). Judged against KISS-ICP's local map, no trial wins.
+    shared_file("kitti/poses/06.txt")
+    log = open_drive_log(simulate_drive("kitti06", "hdl64", 0, tmp_path / "log", FrameRange(680, 720), progress=False))
+    odometry, poses, _ = run_odometry(log, rescue=True)
+    assert odometry.rescues == [], odometry.rescues
+    assert absolute_trajectory_error(log.gt_poses, poses).rmse < 0.4

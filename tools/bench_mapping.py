@@ -48,6 +48,7 @@ from slam.benchmarks.harness import (
     TRUE_LOOP_DEG,
     TRUE_LOOP_M,
     count_true_loops,
+    log_folder,
     loop_error,
     mapping_loops,
     odometry_only,
@@ -106,6 +107,7 @@ def run_system(system: str, log, config, fingerprinter) -> dict:
         loops = mapping_loops(result)
         poses, hz = result.poses, result.hz
         row |= {"loops": len(loops), "true": count_true_loops(truth, loops), "loop_errors": loop_errors(truth, loops)}
+        row |= {"method": fingerprinter.method}
     elif system == "odometry-only":
         run, rss = peak_rss(odometry_only, log, config)
         poses, hz = run.poses, run.hz
@@ -175,14 +177,18 @@ def markdown(rows: dict, routes: list[str]) -> str:
             continue
         for system in SYSTEMS:
             r = info["systems"].get(system)
-            head = f"| {route} | {info['frames']} | {info['revisits']} | {NAMES[system]} |"
+            name = NAMES[system] + (
+                f", {r.get('method', 'locnet')} fingerprints" if system == "locnet-slam" and r else ""
+            )
+            head = f"| {route} | {info['frames']} | {info['revisits']} | {name} |"
             if r is None or "error" in r:
                 lines.append(f"{head} {'not run yet' if r is None else r['error']} |" + " |" * 10)
             else:
                 lines.append(
                     f"{head} {r['loader']} | {r['deskew']} | {r['ate_m']:.3f} | {_cell(r['drift_percent'], '.3f')} | "
                     f"{_cell(r['loops'], 'd')} | {_cell(r['true'], 'd')} | {r['hz']:.1f} | {r['cpu_hz']:.1f} | "
-                    f"{r['peak_rss_mib']:.0f} | {r['load']:.1f} | {r['when']} |"
+                    f"{r['peak_rss_mib']:.0f} | {r['load']:.1f} | {r['when']}"
+                    f"{' (an older simulation of the log)' if _older(r, info.get('log_time')) else ''} |"
                 )
     lines += ["", "## Loops outside the gate (m, deg off the ground-truth relative pose)", ""] + false_loops(
         rows, routes
@@ -229,6 +235,17 @@ def criteria(rows: dict, routes: list[str]) -> list[str]:
     return out
 
 
+def _stale(system: str, row: dict, method: str, log_time: str) -> bool:
+    """A cached row measured before the log was (re)simulated (the simulator's worlds change between versions), or a
+    locnet-slam row mapped with another fingerprint method (rows from before the method was recorded used LocNet's)."""
+    return _older(row, log_time) or (system == "locnet-slam" and row.get("method", "locnet") != method)
+
+
+def _older(row: dict, log_time: str | None) -> bool:
+    """``row`` was measured before the log it describes was simulated (times as "%Y-%m-%d %H:%M")."""
+    return log_time is not None and "when" in row and row["when"] < log_time
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--routes", nargs="*", default=list(SEGMENTS), choices=list(SEGMENTS))
@@ -237,13 +254,18 @@ def main() -> None:
         "--rerun", nargs="*", default=[], choices=SYSTEMS, help="recompute these systems' cached figures"
     )
     parser.add_argument("--sensor", default="hdl64")
-    parser.add_argument("--method", default="locnet", help="fingerprint method (locnet: the shipped weights)")
+    parser.add_argument(
+        "--method",
+        default=None,
+        help="fingerprint method of locnet-slam's row (default: the config's, map.fingerprint_method)",
+    )
     parser.add_argument("--out", type=Path, default=OUTPUT / "bench_mapping.md")
     args = parser.parse_args()
     command = "tools/bench_mapping.py " + " ".join(sys.argv[1:])
 
     config = load_config()
-    fingerprinter = load_fingerprinter(args.method, config.map.weights, config)
+    method = args.method or config.map.fingerprint_method
+    fingerprinter = load_fingerprinter(method, config.map.weights, config)
     RESULTS.mkdir(parents=True, exist_ok=True)
     cached = {route: RESULTS / f"{route}_{args.sensor}_{SEGMENTS[route].replace(':', '-')}.json" for route in SEGMENTS}
     # Every cached route shows in the table, in the documented order.
@@ -253,8 +275,14 @@ def main() -> None:
         log = simulated_log(LOGS, route, SEGMENTS[route], config, sensor=args.sensor)
         info = rows.setdefault(route, {"frames": f"{len(log)} ({SEGMENTS[route]})", "systems": {}})
         info["revisits"] = revisit_frames(log.gt_poses)
+        simulated = (log_folder(LOGS, route, SEGMENTS[route], 0, args.sensor) / "sim.json").stat().st_mtime
+        info["log_time"] = time.strftime("%Y-%m-%d %H:%M", time.localtime(simulated))
         for system in args.systems:
-            if system in info["systems"] and system not in args.rerun:
+            if (
+                system in info["systems"]
+                and system not in args.rerun
+                and not _stale(system, info["systems"][system], method, info["log_time"])
+            ):
                 continue
             print(f"{route}: {system} ...", flush=True)
             info["systems"][system] = run_system(system, log, config, fingerprinter) | {"command": command}
