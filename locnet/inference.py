@@ -102,9 +102,12 @@ class LocNetPPFingerprinter(LocNetFingerprinter):
         """The network's two inputs: the ring-histogram image and the Scan Context grid (its yaw reference)."""
         return ring_histograms(points, ring, self.representation), sc.scan_context(points)
 
+    @torch.inference_mode()
     def infer(self, representation: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-        image, polar = representation
-        return self.batch_representations(image[None], polar[None])[0]
+        # One scan straight into the network, without batch_representations' conversions and chunks: at this size
+        # the fixed costs per call are a sizeable part of the ~0.6 ms.
+        image, polar = (torch.from_numpy(np.asarray(part, dtype=np.float32)[None]) for part in representation)
+        return self.model(image, polar)[0].numpy()
 
     @staticmethod
     def yaw_between(query_polar: np.ndarray, match_polar: np.ndarray) -> float:

@@ -9,21 +9,12 @@ leaves the image unchanged up to the per-point azimuth jitter of the sensor.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
+from locnet.azimuth import diamond
 from locnet.config import RepresentationConfig
 from locnet.errors import InputError
-
-
-def pseudo_azimuth(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """An increasing function of the azimuth ``atan2(y, x) mod 2 pi`` onto [0, 4] (the "diamond angle":
-    ``y / (|x| + |y|)`` per half-plane): sorting or binning by it is sorting or binning by azimuth, at a fraction
-    of arctan2's cost, which dominates both representations of a 100k-point scan otherwise."""
-    one = np.ones((), dtype=np.result_type(x, y))
-    manhattan = np.abs(x) + np.abs(y)
-    ratio = y / np.where(manhattan > 0, manhattan, one)  # (-1, 1]: the origin maps to 0
-    angle = np.where(x >= 0, ratio, 2 * one - ratio)  # [-1, 3)
-    return np.where(angle < 0, angle + 4 * one, angle)
 
 
 def ring_histograms(
@@ -37,32 +28,67 @@ def ring_histograms(
     ring = np.asarray(ring)
     if points.ndim != 2 or points.shape[1] < 3 or ring.shape != (points.shape[0],):
         raise InputError(f"ring histograms need points (M, 3) and ring (M,), got {points.shape} and {ring.shape}")
-    n_rings, buckets = config.rings, config.buckets
-    keep = (points[:, 2] >= config.z_min) & (ring >= 0) & (ring < n_rings)
-    # Dropped points go to an extra discard ring instead of being gathered out (a gather costs more than the rest).
-    r = np.where(keep, ring, n_rings).astype(np.int64)
-    # float32 halves the memory traffic; its resolution at 100 m (~8 um) is far below the 5 mm buckets
-    x, y = points[:, 0].astype(np.float32), points[:, 1].astype(np.float32)
+    # Compiled passes over the points (numba): in NumPy the image took about a dozen passes over ~120k points.
+    # float32 halves the memory traffic; its resolution at 100 m (~8 um) is far below the 5 mm buckets.
+    # The z threshold in the points' own type, as NumPy compares an array with a Python float.
+    z_min = points.dtype.type(config.z_min) if np.issubdtype(points.dtype, np.floating) else float(config.z_min)
+    x, y, keys, rings = _sort_keys(points, ring, z_min, config.rings)
+    # Sort by (ring, azimuth): the pseudo-azimuth spans [0, 4), so rings spaced by 8 never interleave. Loaders
+    # deliver points in scan order (rings in turn, azimuth monotonic within each), and NumPy's stable sort
+    # (timsort) exploits those runs: ~10x cheaper than on shuffled points.
+    order = np.argsort(keys, kind="stable")
+    scale = np.float32(config.buckets / (config.d_max - config.d_min))
+    return _histograms(x, y, rings, order, config.rings, config.buckets, np.float32(config.d_min), scale)
 
-    # Sort by (ring, azimuth) with one argsort of a combined key (the pseudo-azimuth spans [0, 4), so rings never
-    # interleave). Loaders deliver points in scan order (rings in turn, azimuth monotonic within each), and the
-    # stable sort (timsort) exploits those runs: ~10x cheaper than on shuffled points.
-    order = np.argsort(r * np.float32(8.0) + pseudo_azimuth(x, y), kind="stable")
-    x, y, r = x[order], y[order], r[order]
 
-    ring_size = np.bincount(r, minlength=n_rings + 1)
-    ends = np.cumsum(ring_size)
-    occupied = ring_size > 0
-    starts, lasts = (ends - ring_size)[occupied], ends[occupied] - 1
-    dx, dy = np.empty_like(x), np.empty_like(y)
-    dx[1:], dy[1:] = x[1:] - x[:-1], y[1:] - y[:-1]
-    dx[starts], dy[starts] = x[starts] - x[lasts], y[starts] - y[lasts]  # close each ring: first pairs with last
-    distance = np.sqrt(dx * dx + dy * dy)  # np.hypot is several times slower
+@numba.njit(cache=True)
+def _sort_keys(points, ring, z_min, n_rings):
+    """Per point: x, y (float32), the sort key ring * 8 + pseudo-azimuth, and the ring, where dropped points (below
+    ``z_min``, or a ring outside the image) go to the discard ring ``n_rings``."""
+    m = len(points)
+    x, y = np.empty(m, np.float32), np.empty(m, np.float32)
+    keys, rings = np.empty(m, np.float64), np.empty(m, np.int16)  # int16: less memory traffic; rings < 32768
+    for i in range(m):
+        r = np.int64(ring[i])
+        if not (points[i, 2] >= z_min and 0 <= r < n_rings):
+            r = n_rings
+        x[i], y[i], rings[i] = np.float32(points[i, 0]), np.float32(points[i, 1]), r
+        keys[i] = r * 8.0 + diamond(x[i], y[i])
+    return x, y, keys, rings
 
-    # Out-of-range distances go to two overflow columns (dropped below) instead of a boolean mask.
-    bucket = np.floor((distance - config.d_min) * (buckets / (config.d_max - config.d_min)))
-    bucket = np.clip(bucket, -1, buckets).astype(np.int64) + 1
-    counts = np.bincount(r * (buckets + 2) + bucket, minlength=(n_rings + 1) * (buckets + 2))
-    counts = counts.reshape(n_rings + 1, buckets + 2)[:n_rings, 1:-1]
-    image = counts / np.maximum(ring_size[:n_rings], 1)[:, None]
-    return image.astype(np.float32)
+
+@numba.njit(cache=True)
+def _histograms(x, y, rings, order, n_rings, buckets, d_min, scale):
+    """Each ring's closed chain of azimuth-consecutive points (its first point pairs with its last): the 2D
+    distances binned into ``buckets`` over [d_min, d_min + buckets / scale), normalised by the ring's point count.
+    ``order`` sorts the points by ring, then azimuth; the discard ring ``n_rings`` comes last."""
+    sizes = np.zeros((4, n_rings + 1), np.int64)  # four interleaved counts: no chain of increments of one cell
+    for k in range(len(rings)):
+        sizes[k & 3, rings[k]] += 1
+    sizes = sizes.sum(axis=0)
+    # One row per ring, whose first and last columns collect the distances below and above the buckets.
+    width = buckets + 2
+    counts = np.zeros(n_rings * width, np.int64)
+    below, above = np.float32(-1.0), np.float32(buckets)
+    start = 0
+    for r in range(n_rings):
+        end = start + sizes[r]
+        if end > start:
+            row = r * width + 1
+            previous_x, previous_y = x[order[end - 1]], y[order[end - 1]]
+            for k in range(start, end):
+                point_x, point_y = x[order[k]], y[order[k]]
+                dx, dy = point_x - previous_x, point_y - previous_y
+                bucket = np.floor((np.sqrt(dx * dx + dy * dy) - d_min) * scale)
+                if bucket < below:
+                    bucket = below
+                if bucket > above:
+                    bucket = above
+                counts[row + np.int64(bucket)] += 1
+                previous_x, previous_y = point_x, point_y
+        start = end
+    image = np.empty((n_rings, buckets), np.float32)
+    for r in range(n_rings):
+        for b in range(buckets):
+            image[r, b] = counts[r * width + b + 1] / max(sizes[r], 1)
+    return image

@@ -5,9 +5,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from locnet.azimuth import pseudo_azimuth
 from locnet.config import RepresentationConfig
 from locnet.errors import InputError
-from locnet.representation import pseudo_azimuth, ring_histograms
+from locnet.representation import ring_histograms
 from slam.fingerprints import frame_representation
 from slam.types import DataError, Frame
 
@@ -56,6 +57,28 @@ def test_point_order_does_not_matter():
     perm = rng.permutation(len(points))
     config = RepresentationConfig(rings=3)
     np.testing.assert_allclose(ring_histograms(points, ring, config), ring_histograms(points[perm], ring[perm], config))
+
+
+def test_image_matches_the_definition():
+    """Against Sec. III-A computed directly: per ring, sort by the azimuth (arctan2), close the ring, bin the 2D
+    distances in float64. Float32 rounding may move a distance that sits on a bucket edge into the next bucket."""
+    rng = np.random.default_rng(5)
+    config = RepresentationConfig(rings=6)
+    points = np.vstack([circle(4.0 + 3 * k, 900) + rng.normal(0, 0.02, (900, 3)) for k in range(6)])
+    points[:, 2] = rng.uniform(-2.5, 2, len(points))  # some below z_min
+    ring = np.repeat(np.arange(6), 900)
+    ring[rng.random(len(ring)) < 0.05] = rng.choice([-1, 6])  # some outside the image
+    expected = np.zeros((config.rings, config.buckets))
+    for r in range(config.rings):
+        kept = points[(ring == r) & (points[:, 2] >= config.z_min)]
+        kept = kept[np.argsort(np.arctan2(kept[:, 1], kept[:, 0]))]
+        distance = np.linalg.norm((kept - np.roll(kept, 1, axis=0))[:, :2], axis=1)
+        bucket = np.floor((distance - config.d_min) / (config.d_max - config.d_min) * config.buckets).astype(int)
+        inside = (bucket >= 0) & (bucket < config.buckets)
+        expected[r] = np.bincount(bucket[inside], minlength=config.buckets) / len(kept)
+    image = ring_histograms(points, ring, config)
+    assert expected.sum(axis=1).min() > 0.5  # most distances inside the buckets
+    assert np.abs(image - expected).sum(axis=1).max() <= 2 / 700  # at most one of the ~750 points of a ring moved
 
 
 def test_frame_without_ring_is_bad_input():

@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import functools
 
+import numba
 import numpy as np
 
-from locnet.representation import pseudo_azimuth
+from locnet.azimuth import diamond, pseudo_azimuth
 
 RINGS = 20
 SECTORS = 60
@@ -22,23 +23,43 @@ HEIGHT_OFFSET = 2.0  # metres added to z so ground points (sensor ~1.73 m up) co
 
 def scan_context(points: np.ndarray, rings: int = RINGS, sectors: int = SECTORS) -> np.ndarray:
     """(rings, sectors) float32 max height (0: empty cell)."""
-    points = np.asarray(points)
-    # float32 throughout: the grid is float32, and float32 resolves a cell boundary at 80 m to ~5 um
-    x, y, z = (points[:, axis].astype(np.float32) for axis in range(3))
-    ring = (np.sqrt(x * x + y * y) * np.float32(rings / MAX_RANGE)).astype(np.int64)
-    sector = np.searchsorted(_sector_starts(sectors), pseudo_azimuth(x, y), side="right") - 1
-    # Points beyond MAX_RANGE go to an extra discard cell instead of being gathered out.
-    cell = np.where(ring < rings, ring * sectors + sector, rings * sectors)
-    grid = np.zeros(rings * sectors + 1, dtype=np.float32)
-    np.maximum.at(grid, cell, np.maximum(z + np.float32(HEIGHT_OFFSET), np.float32(0.0)))
-    return grid[:-1].reshape(rings, sectors)
+    # One compiled pass (numba) instead of ~ten NumPy passes over the ~120k points. float32 throughout: the grid is
+    # float32, and float32 resolves a cell boundary at 80 m to ~5 um.
+    return _grid(np.asarray(points), rings, np.float32(rings / MAX_RANGE), *_sector_lookup(sectors))
+
+
+@numba.njit(cache=True)
+def _grid(points, rings, ring_scale, sector_starts, lookup):
+    grid = np.zeros((rings, len(sector_starts) - 1), np.float32)
+    for i in range(len(points)):
+        x, y, z = np.float32(points[i, 0]), np.float32(points[i, 1]), np.float32(points[i, 2])
+        ring = np.int64(np.sqrt(x * x + y * y) * ring_scale)
+        if ring >= rings:  # beyond MAX_RANGE
+            continue
+        # The last sector starting at or before the point's pseudo-azimuth: the sector where its lookup bin starts,
+        # or the next one when a sector starts inside the bin before the point.
+        azimuth = diamond(x, y)
+        sector = lookup[min(np.int64(azimuth * _BINS_PER_UNIT), _LOOKUP_BINS - 1)]
+        if azimuth >= sector_starts[sector + 1]:
+            sector += 1
+        grid[ring, sector] = max(grid[ring, sector], z + np.float32(HEIGHT_OFFSET), np.float32(0.0))
+    return grid
+
+
+_LOOKUP_BINS = 4096  # bins of the pseudo-azimuth's [0, 4) in the sector lookup
+_BINS_PER_UNIT = np.float32(_LOOKUP_BINS / 4)  # a power of two: the bin of a float32 pseudo-azimuth is exact
 
 
 @functools.cache
-def _sector_starts(sectors: int) -> np.ndarray:
-    """The pseudo-azimuth at which each sector starts (sector k spans azimuths [2 pi k, 2 pi (k + 1)) / sectors)."""
+def _sector_lookup(sectors: int) -> tuple[np.ndarray, np.ndarray]:
+    """The pseudo-azimuth at which each sector starts (sector k spans azimuths [2 pi k, 2 pi (k + 1)) / sectors),
+    with a sentinel past the last, and the sector of each of ``_LOOKUP_BINS`` equal bins of the pseudo-azimuth's
+    [0, 4) at the bin's start. A bin is narrower than any sector, so at most one sector starts inside it."""
     start = np.arange(sectors) * (2 * np.pi / sectors)
-    return pseudo_azimuth(np.cos(start).astype(np.float32), np.sin(start).astype(np.float32))
+    starts = pseudo_azimuth(np.cos(start).astype(np.float32), np.sin(start).astype(np.float32))
+    bin_starts = (np.arange(_LOOKUP_BINS) / _BINS_PER_UNIT).astype(np.float32)
+    lookup = np.searchsorted(starts, bin_starts, side="right") - 1
+    return np.append(starts, np.float32(np.inf)), lookup.astype(np.int64)
 
 
 def ring_key(descriptor: np.ndarray) -> np.ndarray:
