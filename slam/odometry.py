@@ -113,8 +113,7 @@ class RegistrationRescue:
     the pose it gets back. Here that result is checked against the previous scan first (one kd-tree query); when
     too much of the scan lands away from it, ICP runs again from ``guesses`` (set per frame by ``Odometry``) and
     from yaw steps around the constant-velocity guess, and the one that fits the local map best goes back to
-    KISS-ICP. The trials only
-    read the local map, so KISS-ICP's state sees one registration per frame, as ever."""
+    KISS-ICP. The trials only read the local map, so KISS-ICP's state sees one registration per frame, as ever."""
 
     def __init__(self, registration: Registration, config: OdometryConfig):
         self.registration = registration
