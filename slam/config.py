@@ -96,7 +96,8 @@ class OdometryConfig(Section):
         0.35,
         gt=0.0,
         le=1.0,
-        description="retry when more of the scan than this lands farther than match_distance from the previous scan",
+        description="retry when more of the scan than this lands farther than match_distance from the previous scan "
+        "and from KISS-ICP's local map",
     )
     rescue_yaw_step_deg: float = Field(5.0, gt=0.0, description="yaw offsets tried: multiples of this (degrees) ...")
     rescue_yaw_steps: int = Field(
