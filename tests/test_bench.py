@@ -70,6 +70,27 @@ def test_true_loop_gate_against_the_ground_truth_relative_pose():
     assert harness.count_true_loops(truth, loops) == 2
 
 
+def _square_drive(again: int) -> np.ndarray:
+    """A 100 m square at 1 m per frame (10 m/s at 10 Hz), then ``again`` metres along its first side once more."""
+    sides = [(np.arange(100.0), np.zeros(100), 0.0), (np.full(100, 100.0), np.arange(100.0), np.pi / 2),
+             (100.0 - np.arange(100.0), np.full(100, 100.0), np.pi), (np.zeros(100), 100.0 - np.arange(100.0), -np.pi / 2),
+             (np.arange(float(again)), np.zeros(again), 0.0)]  # fmt: skip
+    return np.stack([se2_to_se3(x, y, yaw) for xs, ys, yaw in sides for x, y in zip(xs, ys)])
+
+
+def test_revisit_stretches_and_which_loops_close_them():
+    truth = _square_drive(again=60)
+    (first, last), *others = harness.revisit_stretches(truth)
+    assert not others and 396 <= first <= 400 and last == 459  # frames 400-459 drive frames 0-59 again
+    assert harness.revisit_stretches(_square_drive(again=10)) == []  # 12 m along an old street: too short
+    true_loop = (30, 430, inv(truth[30]) @ truth[430])
+    assert harness.closed_stretches(truth, [true_loop], [(first, last)]) == [True]
+    assert harness.closed_stretches(truth, [(430, 30, inv(truth[430]) @ truth[30])], [(first, last)]) == [True]
+    wrong = (30, 430, se2_to_se3(2.0, 0, 0) @ true_loop[2])  # 2 m off the truth: a false loop closes nothing
+    elsewhere = (10, 200, inv(truth[10]) @ truth[200])  # true, but not inside the stretch
+    assert harness.closed_stretches(truth, [wrong, elsewhere], [(first, last)]) == [False]
+
+
 def test_mapping_loops_are_frame_pairs_of_the_accepted_loops():
     keyframe = lambda i, frame: Keyframe(i, frame, 0.1 * frame, np.eye(4), np.zeros(2), np.zeros((1, 3)))  # noqa: E731
     T = se2_to_se3(1.0, 0.0, 0.0)

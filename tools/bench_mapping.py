@@ -23,6 +23,11 @@ around a real revisit: a stretch driven again more than 30 s later within 3 m (f
     kitti08  700:1500    1414-1500 -> 712-799, opposite direction (LocNet is rotation invariant)
     kitti02  3300:4640   4576-4618 -> 3342-3413, opposite direction, short
 
+``--world heldout`` runs the same routes in the held-out world family, which no training or tuning run sees
+(table: tools/output/bench_mapping_heldout.md). Each system that closes loops gets "revisits closed": of the
+ground truth's revisit stretches (``harness.revisit_stretches``), those where a true loop ties one of its frames
+to an earlier one.
+
 Logs are simulated once into tools/output/bench_logs (gitignored); each system's figures are cached per
 route in tools/output/bench_logs/bench_mapping_results/ and the table is rewritten after every system, so an
 interrupted run resumes where it stopped. ``--rerun SYSTEM`` recomputes one system everywhere (e.g. ours
@@ -30,6 +35,7 @@ after a code change). The load average next to each row says how busy the shared
 
     .venv/bin/python tools/bench_mapping.py                               # all six, cached results reused
     .venv/bin/python tools/bench_mapping.py --routes town kitti00 --rerun locnet-slam kiss-icp
+    .venv/bin/python tools/bench_mapping.py --world heldout --systems locnet-slam kiss-slam
 """
 
 from __future__ import annotations
@@ -41,12 +47,14 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-from scipy.spatial import cKDTree
-
 from slam.benchmarks.harness import (
+    REVISIT_GAP_SECONDS,
+    REVISIT_MIN_LENGTH,
+    REVISIT_RADIUS,
+    REVISIT_SECONDS,
     TRUE_LOOP_DEG,
     TRUE_LOOP_M,
+    closed_stretches,
     count_true_loops,
     log_folder,
     loop_error,
@@ -54,6 +62,7 @@ from slam.benchmarks.harness import (
     odometry_only,
     peak_rss,
     read_into_page_cache,
+    revisit_stretches,
     simulated_log,
     trajectory_figures,
 )
@@ -82,19 +91,19 @@ NAMES = {
     "map-closures": "MapClosures (its pipeline, defaults)",
 }
 OWN_INPUT = {"loader": "locnet-slam's loader (.bin as written)", "deskew": "slam.odometry, per-point times"}
-REVISIT_RADIUS, REVISIT_SECONDS = 3.0, 30.0
-
-
-def revisit_frames(gt: np.ndarray, period: float = 0.1) -> int:
-    """Frames that pass within REVISIT_RADIUS of a frame more than REVISIT_SECONDS earlier (ground truth)."""
-    pairs = cKDTree(gt[:, :3, 3]).query_pairs(REVISIT_RADIUS, output_type="ndarray")
-    later = pairs[np.abs(pairs[:, 1] - pairs[:, 0]) * period > REVISIT_SECONDS].max(axis=1)
-    return len(np.unique(later))
+FAMILIES = {"town": "training", "heldout": "held-out"}
 
 
 def loop_errors(truth, loops) -> list[list[float]]:
     """Each accepted loop's (m, deg) off the ground truth: how far the false ones miss the gate."""
     return [[round(v, 3) for v in loop_error(truth, loop)] for loop in loops]
+
+
+def stretches_closed(truth, loops) -> list[int]:
+    """[closed, all] revisit stretches of the ground truth (``revisit_stretches``): closed when a true loop ties one
+    of its frames to an earlier one."""
+    closed = closed_stretches(truth, loops, revisit_stretches(truth))
+    return [sum(closed), len(closed)]
 
 
 def run_system(system: str, log, config, fingerprinter) -> dict:
@@ -107,7 +116,7 @@ def run_system(system: str, log, config, fingerprinter) -> dict:
         loops = mapping_loops(result)
         poses, hz = result.poses, result.hz
         row |= {"loops": len(loops), "true": count_true_loops(truth, loops), "loop_errors": loop_errors(truth, loops)}
-        row |= {"method": fingerprinter.method}
+        row |= {"method": fingerprinter.method, "revisits_closed": stretches_closed(truth, loops)}
     elif system == "odometry-only":
         run, rss = peak_rss(odometry_only, log, config)
         poses, hz = run.poses, run.hz
@@ -119,7 +128,11 @@ def run_system(system: str, log, config, fingerprinter) -> dict:
         poses, hz, truth = peer.poses, peer.hz, peer.truth
         row = {"loader": peer.loader, "deskew": peer.deskew}
         row |= {"loops": None if peer.loops is None else len(peer.loops), "true": peer.true_loops}
-        row |= {} if peer.loops is None else {"loop_errors": loop_errors(truth, peer.loops)}
+        if peer.loops is not None:
+            row |= {
+                "loop_errors": loop_errors(truth, peer.loops),
+                "revisits_closed": stretches_closed(truth, peer.loops),
+            }
     cpu_hz = len(log) / (time.process_time() - cpu)
     ate, drift = trajectory_figures(truth, poses)
     return {
@@ -146,12 +159,20 @@ def _rows(rows: dict, routes: list[str]) -> list[dict]:
     return [r for route in routes for r in rows.get(route, {}).get("systems", {}).values()]
 
 
-def markdown(rows: dict, routes: list[str]) -> str:
+def _stretches(revisits) -> str:
+    """The ground truth's revisit stretches as first-last frames (segment-relative)."""
+    if isinstance(revisits, int):  # rows cached before stretches were recorded: a frame count
+        return f"{revisits} frames"
+    return ", ".join(f"{a}-{b}" for a, b in revisits) or "none"
+
+
+def markdown(rows: dict, routes: list[str], world: str) -> str:
     lines = [
-        "# Mapping side by side (simulated scans on real trajectories)",
+        f"# Mapping side by side (simulated scans on real trajectories, {FAMILIES[world]} world family)",
         "",
-        "Simulated HDL-64 scans on the real KITTI trajectories (segments around a real revisit, see the table of "
-        "`tools/bench_mapping.py`) and on the built-in town, all at the full 10 Hz rate. Same frames for every "
+        f"Simulated HDL-64 scans of the {FAMILIES[world]} world family (`--world {world}`) on the real KITTI "
+        "trajectories (segments around a real revisit, see the table of "
+        "`tools/bench_mapping.py`) and on the built-in town route, all at the full 10 Hz rate. Same frames for every "
         "system, under the fair protocol of `slam.benchmarks.harness`: each reads them through locnet-slam's loader "
         "(the .bin points as written: no KITTI elevation correction) with their per-point times and deskews with its "
         "own model; each pose is compared with the ground truth at the instant it refers to (locnet-slam: the frame "
@@ -160,33 +181,38 @@ def markdown(rows: dict, routes: list[str]) -> str:
         "files are read once before each system runs, so that none pays the disk alone); CPU Hz is frames per second "
         "of the process's own CPU time (user + system, all threads), which other jobs on the machine do not inflate; "
         "peak RSS is the process's high-water mark while the system ran (it includes the ~1 GB of libraries loaded "
-        "before). Shared 2-core machine: the 1-min load average at the start of each run is shown.",
+        "before). Shared 2-core machine: the 1-min load average at the start of each run is shown. A revisit "
+        f"stretch: frames within {REVISIT_RADIUS:g} m of where the drive was more than {REVISIT_SECONDS:g} s "
+        f"earlier, at least {REVISIT_MIN_LENGTH:g} m long, split where the drive leaves for more than "
+        f"{REVISIT_GAP_SECONDS:g} s (ground truth); closed when a true loop ties one of its "
+        "frames to an earlier one.",
         "",
         "Commands (each row's is kept with its cached figures): "
         + ", ".join(f"`{c}`" for c in dict.fromkeys(r.get("command", "?") for r in _rows(rows, routes)))
         + f". Peers as installed when the table was written: {peers_installed()}.",
         "",
-        "| route | frames | revisit frames (GT) | system | loader | deskew | ATE RMSE m | KITTI drift % | loops accepted "
-        "| true loops | Hz | CPU Hz | peak RSS MiB | load | when |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| route | frames | revisit stretches (GT) | system | loader | deskew | ATE RMSE m | KITTI drift % "
+        "| loops accepted | true loops | revisits closed | Hz | CPU Hz | peak RSS MiB | load | when |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for route in routes:
         info = rows.get(route)
         if info is None:
-            lines.append(f"| {route} | {SEGMENTS[route]} | | not run yet |" + " |" * 11)
+            lines.append(f"| {route} | {SEGMENTS[route]} | | not run yet |" + " |" * 12)
             continue
         for system in SYSTEMS:
             r = info["systems"].get(system)
             name = NAMES[system] + (
                 f", {r.get('method', 'locnet')} fingerprints" if system == "locnet-slam" and r else ""
             )
-            head = f"| {route} | {info['frames']} | {info['revisits']} | {name} |"
+            head = f"| {route} | {info['frames']} | {_stretches(info['revisits'])} | {name} |"
             if r is None or "error" in r:
-                lines.append(f"{head} {'not run yet' if r is None else r['error']} |" + " |" * 10)
+                lines.append(f"{head} {'not run yet' if r is None else r['error']} |" + " |" * 11)
             else:
                 lines.append(
                     f"{head} {r['loader']} | {r['deskew']} | {r['ate_m']:.3f} | {_cell(r['drift_percent'], '.3f')} | "
-                    f"{_cell(r['loops'], 'd')} | {_cell(r['true'], 'd')} | {r['hz']:.1f} | {r['cpu_hz']:.1f} | "
+                    f"{_cell(r['loops'], 'd')} | {_cell(r['true'], 'd')} | {_closed(r)} | {r['hz']:.1f} | "
+                    f"{r['cpu_hz']:.1f} | "
                     f"{r['peak_rss_mib']:.0f} | {r['load']:.1f} | {r['when']}"
                     f"{' (an older simulation of the log)' if _older(r, info.get('log_time')) else ''} |"
                 )
@@ -195,6 +221,11 @@ def markdown(rows: dict, routes: list[str]) -> str:
     )
     lines += ["", "## Done-criteria of the mapping issue, checked against the table", ""] + criteria(rows, routes)
     return "\n".join(lines) + "\n"
+
+
+def _closed(row: dict) -> str:
+    closed = row.get("revisits_closed")
+    return "-" if closed is None else f"{closed[0]}/{closed[1]}"
 
 
 def false_loops(rows: dict, routes: list[str]) -> list[str]:
@@ -225,6 +256,11 @@ def criteria(rows: dict, routes: list[str]) -> list[str]:
             )
         false = ours["loops"] - ours["true"]
         checks.append(f"{false} false loops of {ours['loops']} ({'met' if false == 0 else 'NOT met'})")
+        if "revisits_closed" in ours:
+            closed, stretches = ours["revisits_closed"]
+            checks.append(
+                f"{closed}/{stretches} revisit stretches closed ({'met' if closed == stretches else 'NOT met'})"
+            )
         if kiss and "error" not in kiss:
             ratio, cpu_ratio = ours["hz"] / kiss["hz"], ours["cpu_hz"] / kiss["cpu_hz"]
             checks.append(
@@ -255,27 +291,38 @@ def main() -> None:
     )
     parser.add_argument("--sensor", default="hdl64")
     parser.add_argument(
+        "--world",
+        default="town",
+        choices=list(FAMILIES),
+        help="world family: town (training, the default) or heldout (evaluation only)",
+    )
+    parser.add_argument(
         "--method",
         default=None,
         help="fingerprint method of locnet-slam's row (default: the config's, map.fingerprint_method)",
     )
-    parser.add_argument("--out", type=Path, default=OUTPUT / "bench_mapping.md")
+    parser.add_argument("--out", type=Path, help="the Markdown table (default: tools/output/bench_mapping[_WORLD].md)")
     args = parser.parse_args()
+    family = "" if args.world == "town" else f"-{args.world}"  # as the logs' folders (harness.log_folder)
+    args.out = args.out or OUTPUT / f"bench_mapping{family.replace('-', '_')}.md"
     command = "tools/bench_mapping.py " + " ".join(sys.argv[1:])
 
     config = load_config()
     method = args.method or config.map.fingerprint_method
     fingerprinter = load_fingerprinter(method, config.map.weights, config)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    cached = {route: RESULTS / f"{route}_{args.sensor}_{SEGMENTS[route].replace(':', '-')}.json" for route in SEGMENTS}
+    cached = {
+        route: RESULTS / f"{route}{family}_{args.sensor}_{SEGMENTS[route].replace(':', '-')}.json" for route in SEGMENTS
+    }
     # Every cached route shows in the table, in the documented order.
     rows = {route: json.loads(path.read_text()) for route, path in cached.items() if path.exists()}
     shown = [route for route in SEGMENTS if route in rows or route in args.routes]
     for route in args.routes:
-        log = simulated_log(LOGS, route, SEGMENTS[route], config, sensor=args.sensor)
+        log = simulated_log(LOGS, route, SEGMENTS[route], config, sensor=args.sensor, world=args.world)
         info = rows.setdefault(route, {"frames": f"{len(log)} ({SEGMENTS[route]})", "systems": {}})
-        info["revisits"] = revisit_frames(log.gt_poses)
-        simulated = (log_folder(LOGS, route, SEGMENTS[route], 0, args.sensor) / "sim.json").stat().st_mtime
+        info["revisits"] = revisit_stretches(log.gt_poses)
+        folder = log_folder(LOGS, route, SEGMENTS[route], 0, args.sensor, args.world)
+        simulated = (folder / "sim.json").stat().st_mtime
         info["log_time"] = time.strftime("%Y-%m-%d %H:%M", time.localtime(simulated))
         for system in args.systems:
             if (
@@ -288,8 +335,8 @@ def main() -> None:
             info["systems"][system] = run_system(system, log, config, fingerprinter) | {"command": command}
             print(f"{route}: {system}: {info['systems'][system]}", flush=True)
             cached[route].write_text(json.dumps(info, indent=1))
-            args.out.write_text(markdown(rows, shown))
-    args.out.write_text(markdown(rows, shown))
+            args.out.write_text(markdown(rows, shown, args.world))
+    args.out.write_text(markdown(rows, shown, args.world))
     print(args.out.read_text())
 
 

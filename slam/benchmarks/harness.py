@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from slam.config import PipelineConfig
 from slam.datasets import DriveLog, FrameRange, open_drive_log
@@ -50,6 +51,9 @@ from slam.threads import frame_loop_threads
 from slam.types import inv, pose_error
 
 TRUE_LOOP_M, TRUE_LOOP_DEG = 0.5, 2.0
+# A revisit stretch: the drive passes within REVISIT_RADIUS of where it was more than REVISIT_SECONDS earlier, for at
+# least REVISIT_MIN_LENGTH of travel, without leaving for more than REVISIT_GAP_SECONDS.
+REVISIT_RADIUS, REVISIT_SECONDS, REVISIT_MIN_LENGTH, REVISIT_GAP_SECONDS = 3.0, 30.0, 20.0, 5.0
 
 # A loop as the benchmarks judge it: frame a, frame b, and the estimated a_T_b.
 FrameLoop = tuple[int, int, np.ndarray]
@@ -100,8 +104,11 @@ def read_into_page_cache(folder: Path | str) -> None:
 # --- simulated logs ------------------------------------------------------------------------------------------
 
 
-def log_folder(logs: Path, route: str, frames: str, session: int = 0, sensor: str = "hdl64") -> Path:
-    return Path(logs) / f"{route}_{sensor}_s{session}_{frames.replace(':', '-')}"
+def log_folder(
+    logs: Path, route: str, frames: str, session: int = 0, sensor: str = "hdl64", world: str = "town"
+) -> Path:
+    family = "" if world == "town" else f"-{world}"  # the training family's logs keep their names
+    return Path(logs) / f"{route}{family}_{sensor}_s{session}_{frames.replace(':', '-')}"
 
 
 def simulated_log(
@@ -112,14 +119,16 @@ def simulated_log(
     session: int = 0,
     sensor: str = "hdl64",
     isolate: bool = False,
+    world: str = "town",
 ) -> DriveLog:
-    """The simulated drive ``route`` ``frames`` (A:B:STEP) of ``session`` (seed 0), simulated into ``logs`` on
-    first use and reused after. ``isolate``: simulate in a child process, so that the simulator's world meshes
-    stay out of this process's memory (memory benchmarks)."""
-    folder = log_folder(logs, route, frames, session, sensor)
+    """The simulated drive ``route`` ``frames`` (A:B:STEP) of ``session`` (seed 0) in the ``world`` family,
+    simulated into ``logs`` on first use and reused after. ``isolate``: simulate in a child process, so that the
+    simulator's world meshes stay out of this process's memory (memory benchmarks)."""
+    folder = log_folder(logs, route, frames, session, sensor, world)
     if not folder.exists():
-        print(f"simulating {route} {frames} (session {session}, {sensor}) into {folder} ...", flush=True)
-        args, kwargs = (route, sensor, session, folder, FrameRange.parse(frames)), {"seed": 0, "progress": False}
+        print(f"simulating {route} {frames} (session {session}, {sensor}, {world} world) into {folder} ...", flush=True)
+        args = (route, sensor, session, folder, FrameRange.parse(frames))
+        kwargs = {"seed": 0, "progress": False, "world": world}
         if isolate:
             child = multiprocessing.get_context("spawn").Process(target=simulate_drive, args=args, kwargs=kwargs)
             child.start()
@@ -209,6 +218,34 @@ def is_true_loop(truth: np.ndarray, loop: FrameLoop) -> bool:
 
 def count_true_loops(truth: np.ndarray, loops: list[FrameLoop]) -> int:
     return sum(is_true_loop(truth, loop) for loop in loops)
+
+
+def revisit_stretches(
+    truth: np.ndarray,
+    period: float = 0.1,
+    radius: float = REVISIT_RADIUS,
+    seconds: float = REVISIT_SECONDS,
+    min_length: float = REVISIT_MIN_LENGTH,
+    gap: float = REVISIT_GAP_SECONDS,
+) -> list[tuple[int, int]]:
+    """(first, last) frames of each stretch where the drive returns to a place: frames within ``radius`` of a
+    frame more than ``seconds`` earlier (ground truth), split where more than ``gap`` seconds pass between two
+    such frames, kept when at least ``min_length`` long (a crossing street touches a place for a few metres)."""
+    positions = truth[:, :3, 3]
+    pairs = cKDTree(positions).query_pairs(radius, output_type="ndarray")
+    later = np.unique(pairs[np.abs(pairs[:, 1] - pairs[:, 0]) * period > seconds].max(axis=1, initial=0))
+    if not len(later):
+        return []
+    breaks = np.flatnonzero(np.diff(later) * period > gap)
+    stretches = zip(np.r_[later[0], later[breaks + 1]], np.r_[later[breaks], later[-1]])
+    travel = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(positions, axis=0), axis=1))]
+    return [(int(a), int(b)) for a, b in stretches if travel[b] - travel[a] >= min_length]
+
+
+def closed_stretches(truth: np.ndarray, loops: list[FrameLoop], stretches: list[tuple[int, int]]) -> list[bool]:
+    """Per stretch: whether a true loop ties one of its frames to an earlier one."""
+    later = [max(a, b) for a, b, a_T_b in loops if is_true_loop(truth, (a, b, a_T_b))]
+    return [any(first <= frame <= last for frame in later) for first, last in stretches]
 
 
 def mapping_loops(result: MappingResult) -> list[FrameLoop]:
