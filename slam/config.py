@@ -66,6 +66,12 @@ class OdometryConfig(Section):
         "None: data.max_range",
     )
     deskew: bool = Field(True, description="undo the motion within each sweep where the log has per-point times")
+    start_frames: int = Field(
+        4,
+        ge=0,
+        description="a drive that starts in motion: its first this many frames are registered once beforehand and "
+        "odometry starts with the motion they end with (0: start from standing still, as KISS-ICP)",
+    )
     max_threads: int = Field(
         0, ge=0, description="KISS-ICP registration threads, at most (0: every core; map-batch sets it per worker)"
     )

@@ -20,6 +20,7 @@ from collections import defaultdict
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from itertools import islice
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +35,7 @@ from slam.map_changes import MapChanges, current_map_cloud
 from slam.map_io import PriorMap, Session, frame_poses_from_keyframes, save_prior_map, session_info
 from slam.map_quality import MapQuality, assess_map
 from slam.metrics import absolute_trajectory_error, kitti_drift
-from slam.odometry import Odometry
+from slam.odometry import Odometry, start_motion
 from slam.odometry_health import OdometryHealth
 from slam.pose_graph import PoseGraph
 from slam.sim.truth import first_pose, ground_truth_in_map_frame
@@ -83,10 +84,10 @@ class Mapper:
     ``extra["verdict_frame"]`` is that frame's index). ``graph`` holds the current keyframe estimate.
     """
 
-    def __init__(self, config: PipelineConfig, fingerprinter: Fingerprinter):
+    def __init__(self, config: PipelineConfig, fingerprinter: Fingerprinter, initial_motion: np.ndarray | None = None):
         self.config = config
         self.fingerprinter = fingerprinter
-        self.odometry = Odometry(config.odometry, config.data)
+        self.odometry = Odometry(config.odometry, config.data, initial_motion)
         self.health = OdometryHealth(config.odometry)
         self.selector = KeyframeSelector(config.keyframes)
         self.detector = LoopDetector(config.loops, fingerprinter.suggested_threshold)
@@ -205,6 +206,9 @@ class Mapper:
             else:
                 scan = first_point_per_voxel(self.odometry.last_scan, voxel)
             self.selector.add_scan(pose, scan)
+            for number, submap in self.selector.completed:
+                keyframe = self.keyframes[number]
+                keyframe.submap, keyframe.normals = submap, self.verifier.normals(submap).astype(np.float16)
         return pose, scan
 
     def _new_keyframe(self, index: int, frame: Frame, pose: np.ndarray) -> Keyframe:
@@ -250,6 +254,18 @@ class Mapper:
         return closures
 
 
+def log_start_motion(log: DriveLog, config: PipelineConfig) -> np.ndarray | None:
+    """How the drive moves at its start, from its first ``odometry.start_frames`` frames (``start_motion``): the
+    ``initial_motion`` of the odometry that maps it."""
+    if config.odometry.start_frames == 0:
+        return None
+    ignore = lambda index, error: None  # noqa: E731  the frame loop reports bad frames
+    frames = iter_frames(log, config.data.on_bad_frame, on_skip=ignore)
+    return start_motion(
+        (frame for _, frame in islice(frames, config.odometry.start_frames)), config.odometry, config.data
+    )
+
+
 class MappingPipeline:
     def __init__(
         self,
@@ -284,12 +300,13 @@ class MappingPipeline:
             return self._run()
 
     def _run(self) -> MappingResult:
+        motion = log_start_motion(self.log, self.config)
         if self.prior is None:
-            mapper = self.mapper = Mapper(self.config, self.fingerprinter)
+            mapper = self.mapper = Mapper(self.config, self.fingerprinter, motion)
         else:
             from slam.multisession import ExtendingMapper  # it builds on this module
 
-            mapper = self.mapper = ExtendingMapper(self.config, self.fingerprinter, self.prior)
+            mapper = self.mapper = ExtendingMapper(self.config, self.fingerprinter, self.prior, motion)
         if self.log.gt_poses is not None and self.prior is None:
             self.viz.log_trajectory("slam/ground_truth", inv(self.log.gt_poses[0]) @ self.log.gt_poses)
         skip = lambda index, error: mapper.skip(str(error))  # noqa: E731

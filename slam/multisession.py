@@ -277,9 +277,15 @@ class ExtendingMapper(Mapper):
     graph of every session; then ``graph`` is that graph, ``joined`` the whole map, and the result's ``poses`` the
     drive's in the map frame."""
 
-    def __init__(self, config: PipelineConfig, fingerprinter: Fingerprinter, prior: PriorMap):
+    def __init__(
+        self,
+        config: PipelineConfig,
+        fingerprinter: Fingerprinter,
+        prior: PriorMap,
+        initial_motion: np.ndarray | None = None,
+    ):
         check_compatible(prior, fingerprinter)
-        super().__init__(config, fingerprinter)
+        super().__init__(config, fingerprinter, initial_motion)
         self.prior = prior
         self.prior_graph = read_map_graph(prior)
         self.linker = SessionLinker(

@@ -20,11 +20,17 @@ KISS-ICP registers each scan from one initial guess, the constant-velocity one. 
 misses by several degrees and ICP can stop in a wrong minimum, which then sits in its local map for good.
 ``RegistrationRescue`` checks each result against the previous scan and, when it fits poorly, retries from
 other guesses and keeps the one that fits KISS-ICP's local map best (see there).
+
+KISS-ICP also starts from standing still: a drive that starts in motion has its first sweeps left undeskewed
+and its first registrations guessed at no motion, and the odometry keeps the resulting offset between the
+first frames and the rest (decimetres at city speed). ``start_motion`` registers the first frames once
+beforehand; ``Odometry`` then starts with the motion they end with.
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -229,13 +235,17 @@ class _KissICP(KissICP):
 class Odometry:
     """``register_frame(frame) -> world_T_sensor`` at the frame's stamp (first frame at the identity).
 
-    ``rescue``: the last frame's ``Rescue`` (None when its constant-velocity registration was kept); ``rescues``:
-    all of them."""
+    ``initial_motion``: the motion over one ``data.frame_period`` the drive starts with (``start_motion``; None:
+    standing still). ``rescue``: the last frame's ``Rescue`` (None when its constant-velocity registration was
+    kept); ``rescues``: all of them."""
 
-    def __init__(self, odometry: OdometryConfig, data: DataConfig):
+    def __init__(self, odometry: OdometryConfig, data: DataConfig, initial_motion: np.ndarray | None = None):
         self.odometry_config = odometry
         self.data_config = data
         self._icp = _KissICP(kiss_config(odometry, data), odometry)
+        if initial_motion is not None:
+            self._icp.last_delta = initial_motion
+        self._world_T_kiss: np.ndarray | None = None  # puts the first frame's stamp at the identity
         self._registration: RegistrationRescue = self._icp.registration
         self.downsample_voxel = 0.5 * self._icp.config.mapping.voxel_size  # KISS-ICP's voxel for its map
         self.poses: list[np.ndarray] = []
@@ -266,7 +276,9 @@ class Odometry:
         self._scan, _ = self._icp.register_frame(points, np.array([]))
         self._registered(float(frame.stamp), elapsed)
         self._stamp_T_reference = stamp_T_reference
-        pose = self._icp.last_pose @ inv(stamp_T_reference)
+        if self._world_T_kiss is None:  # KISS-ICP places the first scan at its first guess
+            self._world_T_kiss = stamp_T_reference @ inv(self._icp.last_pose)
+        pose = self._world_T_kiss @ self._icp.last_pose @ inv(stamp_T_reference)
         self.poses.append(pose)
         self._stamps.append(float(frame.stamp))
         return pose
@@ -310,3 +322,16 @@ class Odometry:
     def last_delta(self) -> np.ndarray:
         """Motion between the last two frames' stamps (previous -> last; identity before two frames)."""
         return inv(self.poses[-2]) @ self.poses[-1] if len(self.poses) >= 2 else np.eye(4)
+
+
+def start_motion(frames: Iterable[Frame], odometry: OdometryConfig, data: DataConfig) -> np.ndarray | None:
+    """The motion over one ``data.frame_period`` at the end of ``frames`` (a drive's first few), registered by a
+    throwaway ``Odometry``: the ``initial_motion`` of the one that then registers the drive from its start. None
+    for fewer than three frames (the first two registrations carry the start-up error themselves)."""
+    scratch, stamps = Odometry(odometry, data), []
+    for frame in frames:
+        scratch.register_frame(frame)
+        stamps.append(float(frame.stamp))
+    if len(stamps) < 3:
+        return None
+    return scaled_motion(scratch.last_delta, data.frame_period / scratch._seconds(*stamps[-2:]))

@@ -42,7 +42,7 @@ from scipy.spatial import cKDTree
 from slam.config import PipelineConfig
 from slam.datasets import DriveLog, FrameRange, open_drive_log
 from slam.datasets.base import SubsetLog
-from slam.mapping import MappingResult
+from slam.mapping import MappingResult, log_start_motion
 from slam.metrics import absolute_trajectory_error, kitti_drift
 from slam.odometry import Odometry, scaled_motion
 from slam.relocalization import RelocalizationPipeline
@@ -158,10 +158,10 @@ class OdometryRun:
 def odometry_only(log, config: PipelineConfig) -> OdometryRun:
     """KISS-ICP odometry alone, as the pipelines run it (``slam.odometry``, deskewed to the stamp) and under the
     same thread limits: the baseline every benchmark measures against. ``log``: a drive log or a list of frames."""
-    odometry = Odometry(config.odometry, config.data)
     poses, deltas, frame_ms = [], [], []
     started = time.perf_counter()
     with frame_loop_threads():
+        odometry = Odometry(config.odometry, config.data, log_start_motion(log, config))
         for i in range(len(log)):
             frame = log[i]
             registered = time.perf_counter()
