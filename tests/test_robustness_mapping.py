@@ -117,8 +117,10 @@ def test_odometry_jumps_are_reported_with_their_frames(tmp_path):
     first_frames = [tuple(map(int, re.match(r"frames? (\d+)(?:-(\d+))?:", w).groups(default="-1"))) for w in jumps]
     assert any(first == 10 for first, _ in first_frames), jumps
     # At the splice KISS-ICP alone stays put (most of the scan lands away from the previous one); registered
-    # again from other guesses, the odometry follows the scene, and the 6 m leap in 0.2 s is a jump.
-    assert len(rescued) == 1 and rescued[0].startswith("frame 25:"), rescued
+    # again from other guesses, the odometry follows the scene, and the 6 m leap in 0.2 s is a jump. The frames
+    # after the foreign scan may be rescued too: their constant-velocity guess repeats its leap.
+    rescued_frames = [int(re.match(r"frames? (\d+)", w).group(1)) for w in rescued]
+    assert 25 in rescued_frames and all(f == 25 or 10 <= f <= 14 for f in rescued_frames), rescued
     assert any(re.match(r"frames? 25\b", w) and "odometry jumped" in w for w in jumps), jumps
     assert all(first == 25 or 10 <= first and last <= 14 for first, last in first_frames), jumps
     report = write_mapping_report(tmp_path / "report", result, None).read_text()
