@@ -119,7 +119,8 @@ class RegistrationRescue:
     the pose it gets back. Here that result is checked against the previous scan first (one kd-tree query); when
     too much of the scan lands away from it, and from KISS-ICP's local map too, ICP runs again from ``guesses``
     (set per frame by ``Odometry``) and from yaw steps around the constant-velocity guess, and the one that fits
-    the local map best goes back to KISS-ICP. The trials only read the local map, so KISS-ICP's state sees one registration per frame, as ever."""
+    the local map best goes back to KISS-ICP. The trials only read the local map, so KISS-ICP's state sees one
+    registration per frame, as ever."""
 
     def __init__(self, registration: Registration, config: OdometryConfig):
         self.registration = registration
@@ -159,9 +160,9 @@ class RegistrationRescue:
         # The local map, not the previous scan, decides whether to retry and which trial wins: in an open scene the
         # previous scan's sparse distant points judged a start from "no motion" better than the true motion
         # (simulated KITTI 06, frame 697), and that wrong pose then sat in the local map for good; and each trial is
-        # a full registration, often from far off. A trial must fit clearly better,
-        # and not be a failed registration itself (a scene that jumped farther than any guess reaches can fit a
-        # turned pose slightly better).
+        # a full registration, often from far off. A trial must fit clearly better, and not be a failed
+        # registration itself (a scene that jumped farther than any guess reaches can fit a turned pose slightly
+        # better).
         local_map = MapFit(voxel_map, config.match_distance)
         unmatched = local_map.unmatched(points, pose)
         if unmatched <= config.rescue_unmatched_fraction:
