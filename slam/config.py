@@ -45,7 +45,7 @@ class SimConfig(Section):
     world: Literal["town", "heldout"] = Field(
         "town", description="world family: town (training and tuning) | heldout (evaluation only, never train on it)"
     )
-    sensor: Literal["hdl64", "vlp16", "os1-128"] = Field("hdl64", description="simulated LiDAR")
+    sensor: Literal["hdl64", "hdl64-5hz", "vlp16", "os1-128"] = Field("hdl64", description="simulated LiDAR")
     session: int = Field(0, description="0: the mapping drive; k > 0: a later drive of the same world, with changes")
     seed: int = Field(0, description="world seed: the same seed builds the same world")
     frame_spacing: float = Field(0.0, description="resample the route every this many metres (0: keep its poses)")

@@ -205,3 +205,15 @@ def test_town_route_revisits_in_both_directions(town):
     turn = np.abs(np.angle(np.exp(1j * (heading[::4][i] - heading[::4][j]))))[later]
     assert (turn < 0.3).any() and (turn > 2.8).any()  # same-direction and opposite-direction revisits
     assert 1000 < town.length < 1800
+
+
+def test_a_5hz_sweep_spans_the_two_route_intervals_to_the_next_frame(town):
+    poses, stamps = town.poses[:40], town.stamps[:40]
+    for name, ends_at in (("hdl64", 1), ("hdl64-5hz", 2)):
+        simulator = DriveSimulator(poses, name, stamps=stamps)
+        assert simulator.sensor.column_times[-1] == pytest.approx(0.1 * ends_at, rel=1e-3)
+        _, origins = simulator._column_poses(10)
+        # the sweep's last column fires where the route is ends_at poses later, its first at the frame's pose
+        assert np.allclose(origins[0], poses[10, :3, 3])
+        step = np.linalg.norm(poses[11, :3, 3] - poses[10, :3, 3])
+        assert np.linalg.norm(origins[-1] - poses[10 + ends_at, :3, 3]) < 0.01 * step

@@ -10,8 +10,10 @@ ground-truth relative-pose error exceeds 0.5 m or 2 deg), Hz (frame reading incl
 second of the process's CPU time, which other jobs on the shared machine do not inflate) and peak RSS, as a
 Markdown table (tools/output/bench_mapping.md), then checks the mapping issue's done-criteria against it.
 
-Full-rate logs only (every pose, 10 Hz): KISS-ICP's deskew spreads the motion since the previous frame over
-one sweep, which on a frame-thinned log (``--frames ::2``) is two frames of motion. The whole sequences are
+Full-rate logs only: KISS-ICP's deskew spreads the motion since the previous frame over one sweep, which on a
+frame-thinned log of a 10 Hz sensor (``--frames ::2``) is two frames of motion. The 5 Hz rows come from a sensor
+spinning at 5 Hz (``--sensor hdl64-5hz``: every 2nd pose of the route, each sweep spanning the 0.2 s between
+them), so every system's deskew sees the motion it models. The whole sequences are
 too long for this 2-core machine (00 alone is 4541 frames), so each KITTI route is a contiguous segment
 around a real revisit: a stretch driven again more than 30 s later within 3 m (found from the KITTI poses):
 
@@ -36,6 +38,7 @@ after a code change). The load average next to each row says how busy the shared
     .venv/bin/python tools/bench_mapping.py                               # all six, cached results reused
     .venv/bin/python tools/bench_mapping.py --routes town kitti00 --rerun locnet-slam kiss-icp
     .venv/bin/python tools/bench_mapping.py --world heldout --systems locnet-slam kiss-slam
+    .venv/bin/python tools/bench_mapping.py --world heldout --sensor hdl64-5hz --systems locnet-slam kiss-slam
 """
 
 from __future__ import annotations
@@ -70,6 +73,7 @@ from slam.benchmarks.peers import PEERS, installed_versions
 from slam.config import load_config
 from slam.fingerprints import load_fingerprinter
 from slam.mapping import MappingPipeline
+from slam.sim.sensors import SensorProfile, get_sensor
 
 OUTPUT = Path(__file__).resolve().parent / "output"
 LOGS = OUTPUT / "bench_logs"
@@ -94,19 +98,28 @@ OWN_INPUT = {"loader": "locnet-slam's loader (.bin as written)", "deskew": "slam
 FAMILIES = {"town": "training", "heldout": "held-out"}
 
 
+def segment(route: str, sensor: SensorProfile) -> str:
+    """The route's frames for ``sensor``: every pose at 10 Hz, every 2nd at 5 Hz (the route's poses are 10 Hz)."""
+    return SEGMENTS[route] + ("" if _step(sensor) == 1 else f":{_step(sensor)}")
+
+
+def _step(sensor: SensorProfile) -> int:
+    return round(sensor.period / 0.1)
+
+
 def loop_errors(truth, loops) -> list[list[float]]:
     """Each accepted loop's (m, deg) off the ground truth: how far the false ones miss the gate."""
     return [[round(v, 3) for v in loop_error(truth, loop)] for loop in loops]
 
 
-def stretches_closed(truth, loops) -> list[int]:
-    """[closed, all] revisit stretches of the ground truth (``revisit_stretches``): closed when a true loop ties one
-    of its frames to an earlier one."""
-    closed = closed_stretches(truth, loops, revisit_stretches(truth))
+def stretches_closed(truth, loops, period: float) -> list[int]:
+    """[closed, all] revisit stretches of the ground truth (``revisit_stretches``, frames ``period`` s apart):
+    closed when a true loop ties one of its frames to an earlier one."""
+    closed = closed_stretches(truth, loops, revisit_stretches(truth, period))
     return [sum(closed), len(closed)]
 
 
-def run_system(system: str, log, config, fingerprinter) -> dict:
+def run_system(system: str, log, config, fingerprinter, sensor: SensorProfile) -> dict:
     """One system on the log: the figures of one table row (JSON-serialisable)."""
     read_into_page_cache(log.path)
     load, cpu = os.getloadavg()[0], time.process_time()
@@ -116,7 +129,7 @@ def run_system(system: str, log, config, fingerprinter) -> dict:
         loops = mapping_loops(result)
         poses, hz = result.poses, result.hz
         row |= {"loops": len(loops), "true": count_true_loops(truth, loops), "loop_errors": loop_errors(truth, loops)}
-        row |= {"method": fingerprinter.method, "revisits_closed": stretches_closed(truth, loops)}
+        row |= {"method": fingerprinter.method, "revisits_closed": stretches_closed(truth, loops, sensor.period)}
     elif system == "odometry-only":
         run, rss = peak_rss(odometry_only, log, config)
         poses, hz = run.poses, run.hz
@@ -131,7 +144,7 @@ def run_system(system: str, log, config, fingerprinter) -> dict:
         if peer.loops is not None:
             row |= {
                 "loop_errors": loop_errors(truth, peer.loops),
-                "revisits_closed": stretches_closed(truth, peer.loops),
+                "revisits_closed": stretches_closed(truth, peer.loops, sensor.period),
             }
     cpu_hz = len(log) / (time.process_time() - cpu)
     ate, drift = trajectory_figures(truth, poses)
@@ -166,17 +179,19 @@ def _stretches(revisits) -> str:
     return ", ".join(f"{a}-{b}" for a, b in revisits) or "none"
 
 
-def markdown(rows: dict, routes: list[str], world: str) -> str:
+def markdown(rows: dict, routes: list[str], world: str, sensor: SensorProfile) -> str:
     lines = [
         f"# Mapping side by side (simulated scans on real trajectories, {FAMILIES[world]} world family)",
         "",
-        f"Simulated HDL-64 scans of the {FAMILIES[world]} world family (`--world {world}`) on the real KITTI "
-        "trajectories (segments around a real revisit, see the table of "
-        "`tools/bench_mapping.py`) and on the built-in town route, all at the full 10 Hz rate. Same frames for every "
+        f"Simulated HDL-64 scans (`--sensor {sensor.name}`, {1 / sensor.period:g} Hz: every {_step(sensor)} pose(s) "
+        f"of the route, each sweep spanning the {sensor.period:g} s between frames) of the {FAMILIES[world]} world "
+        f"family (`--world {world}`) on the real KITTI trajectories (segments around a real revisit, see the table "
+        "of `tools/bench_mapping.py`) and on the built-in town route. Same frames for every "
         "system, under the fair protocol of `slam.benchmarks.harness`: each reads them through locnet-slam's loader "
         "(the .bin points as written: no KITTI elevation correction) with their per-point times and deskews with its "
         "own model; each pose is compared with the ground truth at the instant it refers to (locnet-slam: the frame "
-        "stamp; the KISS-ICP-based peers: the sweep's last point, 0.09995 s later). A loop is true when it is within "
+        f"stamp; the KISS-ICP-based peers: the sweep's last point, {sensor.column_times[-1]:.5f} s later). A loop is "
+        "true when it is within "
         "0.5 m and 2 deg of the ground-truth relative pose. Hz includes reading the frames (from memory: the log's "
         "files are read once before each system runs, so that none pays the disk alone); CPU Hz is frames per second "
         "of the process's own CPU time (user + system, all threads), which other jobs on the machine do not inflate; "
@@ -198,7 +213,7 @@ def markdown(rows: dict, routes: list[str], world: str) -> str:
     for route in routes:
         info = rows.get(route)
         if info is None:
-            lines.append(f"| {route} | {SEGMENTS[route]} | | not run yet |" + " |" * 12)
+            lines.append(f"| {route} | {segment(route, sensor)} | | not run yet |" + " |" * 12)
             continue
         for system in SYSTEMS:
             r = info["systems"].get(system)
@@ -289,7 +304,7 @@ def main() -> None:
     parser.add_argument(
         "--rerun", nargs="*", default=[], choices=SYSTEMS, help="recompute these systems' cached figures"
     )
-    parser.add_argument("--sensor", default="hdl64")
+    parser.add_argument("--sensor", default="hdl64", help="hdl64 (10 Hz) or hdl64-5hz (5 Hz); slam.sim.sensors")
     parser.add_argument(
         "--world",
         default="town",
@@ -301,10 +316,14 @@ def main() -> None:
         default=None,
         help="fingerprint method of locnet-slam's row (default: the config's, map.fingerprint_method)",
     )
-    parser.add_argument("--out", type=Path, help="the Markdown table (default: tools/output/bench_mapping[_WORLD].md)")
+    parser.add_argument(
+        "--out", type=Path, help="the Markdown table (default: tools/output/bench_mapping[_WORLD][_SENSOR].md)"
+    )
     args = parser.parse_args()
     family = "" if args.world == "town" else f"-{args.world}"  # as the logs' folders (harness.log_folder)
-    args.out = args.out or OUTPUT / f"bench_mapping{family.replace('-', '_')}.md"
+    sensor = get_sensor(args.sensor)
+    rate = "" if sensor.name == "hdl64" else f"_{sensor.name.replace('-', '_')}"
+    args.out = args.out or OUTPUT / f"bench_mapping{family.replace('-', '_')}{rate}.md"
     command = "tools/bench_mapping.py " + " ".join(sys.argv[1:])
 
     config = load_config()
@@ -312,16 +331,18 @@ def main() -> None:
     fingerprinter = load_fingerprinter(method, config.map.weights, config)
     RESULTS.mkdir(parents=True, exist_ok=True)
     cached = {
-        route: RESULTS / f"{route}{family}_{args.sensor}_{SEGMENTS[route].replace(':', '-')}.json" for route in SEGMENTS
+        route: RESULTS / f"{route}{family}_{args.sensor}_{segment(route, sensor).replace(':', '-')}.json"
+        for route in SEGMENTS
     }
     # Every cached route shows in the table, in the documented order.
     rows = {route: json.loads(path.read_text()) for route, path in cached.items() if path.exists()}
     shown = [route for route in SEGMENTS if route in rows or route in args.routes]
     for route in args.routes:
-        log = simulated_log(LOGS, route, SEGMENTS[route], config, sensor=args.sensor, world=args.world)
-        info = rows.setdefault(route, {"frames": f"{len(log)} ({SEGMENTS[route]})", "systems": {}})
-        info["revisits"] = revisit_stretches(log.gt_poses)
-        folder = log_folder(LOGS, route, SEGMENTS[route], 0, args.sensor, args.world)
+        frames = segment(route, sensor)
+        log = simulated_log(LOGS, route, frames, config, sensor=args.sensor, world=args.world)
+        info = rows.setdefault(route, {"frames": f"{len(log)} ({frames})", "systems": {}})
+        info["revisits"] = revisit_stretches(log.gt_poses, period=sensor.period)
+        folder = log_folder(LOGS, route, frames, 0, args.sensor, args.world)
         simulated = (folder / "sim.json").stat().st_mtime
         info["log_time"] = time.strftime("%Y-%m-%d %H:%M", time.localtime(simulated))
         for system in args.systems:
@@ -332,11 +353,11 @@ def main() -> None:
             ):
                 continue
             print(f"{route}: {system} ...", flush=True)
-            info["systems"][system] = run_system(system, log, config, fingerprinter) | {"command": command}
+            info["systems"][system] = run_system(system, log, config, fingerprinter, sensor) | {"command": command}
             print(f"{route}: {system}: {info['systems'][system]}", flush=True)
             cached[route].write_text(json.dumps(info, indent=1))
-            args.out.write_text(markdown(rows, shown, args.world))
-    args.out.write_text(markdown(rows, shown, args.world))
+            args.out.write_text(markdown(rows, shown, args.world, sensor))
+    args.out.write_text(markdown(rows, shown, args.world, sensor))
     print(args.out.read_text())
 
 

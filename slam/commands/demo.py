@@ -63,7 +63,7 @@ def command(
     out: Path = typer.Option(
         Path("demo_output"), "--out", "-o", help="Output folder (logs, map, relocalization, report)."
     ),
-    sensor: str = typer.Option("hdl64", "--sensor", help="hdl64 | vlp16 | os1-128"),
+    sensor: str = typer.Option("hdl64", "--sensor", help="hdl64 | hdl64-5hz | vlp16 | os1-128"),
     step: int = typer.Option(2, "--step", help="Simulate every n-th pose of the route (2: ~2 m between scans)."),
     starts: int = typer.Option(3, "--starts", help="Relocalization runs on session 1, from evenly spaced route poses."),
     reloc_frames: int = typer.Option(60, "--reloc-frames", help="Frames per relocalization run."),

@@ -50,7 +50,7 @@ def command(
     world: str | None = typer.Option(
         None, "--world", help="World family: town (training, default) | heldout (evaluation only: never train on it)."
     ),
-    sensor: str | None = typer.Option(None, "--sensor", help="hdl64 | vlp16 | os1-128"),
+    sensor: str | None = typer.Option(None, "--sensor", help="hdl64 | hdl64-5hz | vlp16 | os1-128"),
     session: int | None = typer.Option(None, "--session", help="0: mapping drive; k > 0: a later drive with changes."),
     seed: int | None = typer.Option(None, "--seed", help="World seed (the same seed gives the same world)."),
     frames: str | None = FramesOption,

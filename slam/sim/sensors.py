@@ -61,6 +61,9 @@ def _hdl64_elevations() -> tuple[float, ...]:
 
 SENSORS: dict[str, SensorProfile] = {
     "hdl64": SensorProfile("hdl64", _hdl64_elevations(), azimuth_steps=2083, max_range=120.0),
+    # The HDL-64 spinning at 5 Hz: each sweep spans 0.2 s of motion. A real one then fires twice the columns; the
+    # 10 Hz column count is kept so that the representations (ring histograms) see the geometry they were trained on.
+    "hdl64-5hz": SensorProfile("hdl64-5hz", _hdl64_elevations(), azimuth_steps=2083, max_range=120.0, period=0.2),
     "vlp16": SensorProfile("vlp16", tuple(np.linspace(15.0, -15.0, 16)), azimuth_steps=1800, max_range=100.0),
     "os1-128": SensorProfile(
         "os1-128", tuple(np.linspace(22.5, -22.5, 128).round(3)), azimuth_steps=1024, max_range=120.0, min_range=0.5

@@ -90,13 +90,28 @@ class DriveSimulator:
         return len(self.poses)
 
     def _column_poses(self, index: int) -> tuple[np.ndarray, np.ndarray]:
-        """World rotation (C, 3, 3) and origin (C, 3) of every azimuth column: the sensor moves during the sweep."""
-        start = self.poses[index]
-        if index + 1 < len(self.poses):
-            delta, dt = inv(start) @ self.poses[index + 1], self.stamps[index + 1] - self.stamps[index]
-        else:  # last scan: keep the previous motion
-            delta, dt = inv(self.poses[index - 1]) @ start, self.stamps[index] - self.stamps[index - 1]
-        fraction = self.sensor.column_times / (dt if dt > 0 else self.sensor.period)
+        """World rotation (C, 3, 3) and origin (C, 3) of every azimuth column: the sensor moves during the sweep,
+        at constant velocity between consecutive route poses (a sweep longer than the route's pose interval, as
+        a 5 Hz sensor's on 10 Hz poses, spans several of them)."""
+        last = len(self.poses) - 1
+        if index == last:  # last scan: keep the previous motion
+            start, delta = self.poses[index], inv(self.poses[index - 1]) @ self.poses[index]
+            return self._moved(start, delta, self.sensor.column_times, self.stamps[index] - self.stamps[index - 1])
+        times = self.stamps[index] + self.sensor.column_times
+        segments = np.clip(np.searchsorted(self.stamps, times, side="right") - 1, index, last - 1)
+        rotations = np.empty((len(times), 3, 3))
+        origins = np.empty((len(times), 3))
+        for j in np.unique(segments):
+            columns = segments == j
+            start, delta = self.poses[j], inv(self.poses[j]) @ self.poses[j + 1]
+            rotations[columns], origins[columns] = self._moved(
+                start, delta, times[columns] - self.stamps[j], self.stamps[j + 1] - self.stamps[j]
+            )
+        return rotations, origins
+
+    def _moved(self, start: np.ndarray, delta: np.ndarray, seconds: np.ndarray, dt: float):
+        """Rotations and origins ``seconds`` after ``start`` when the motion ``delta`` takes ``dt`` seconds."""
+        fraction = seconds / (dt if dt > 0 else self.sensor.period)
         rotations = Rotation.from_rotvec(
             fraction[:, None] * Rotation.from_matrix(delta[:3, :3]).as_rotvec()
         ).as_matrix()
