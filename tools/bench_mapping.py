@@ -26,9 +26,9 @@ around a real revisit: a stretch driven again more than 30 s later within 3 m (f
     kitti02  3300:4640   4576-4618 -> 3342-3413, opposite direction, short
 
 ``--world heldout`` runs the same routes in the held-out world family, which no training or tuning run sees
-(table: tools/output/bench_mapping_heldout.md). Each system that closes loops gets "revisits closed": of the
-ground truth's revisit stretches (``harness.revisit_stretches``), those where a true loop ties one of its frames
-to an earlier one.
+(table: tools/output/bench_mapping_heldout.md); ``--whole`` maps each route's whole trajectory (KITTI 00: 4541
+frames). Each system that closes loops gets "revisits closed": of the ground truth's revisit stretches
+(``harness.revisit_stretches``), those where a true loop ties one of its frames to an earlier one.
 
 Logs are simulated once into tools/output/bench_logs (gitignored); each system's figures are cached per
 route in tools/output/bench_logs/bench_mapping_results/ and the table is rewritten after every system, so an
@@ -39,6 +39,7 @@ after a code change). The load average next to each row says how busy the shared
     .venv/bin/python tools/bench_mapping.py --routes town kitti00 --rerun locnet-slam kiss-icp
     .venv/bin/python tools/bench_mapping.py --world heldout --systems locnet-slam kiss-slam
     .venv/bin/python tools/bench_mapping.py --world heldout --sensor hdl64-5hz --systems locnet-slam kiss-slam
+    .venv/bin/python tools/bench_mapping.py --world heldout --whole --routes kitti00 --systems locnet-slam
 """
 
 from __future__ import annotations
@@ -73,6 +74,7 @@ from slam.benchmarks.peers import PEERS, installed_versions
 from slam.config import load_config
 from slam.fingerprints import load_fingerprinter
 from slam.mapping import MappingPipeline
+from slam.sim.routes import load_route
 from slam.sim.sensors import SensorProfile, get_sensor
 
 OUTPUT = Path(__file__).resolve().parent / "output"
@@ -98,9 +100,11 @@ OWN_INPUT = {"loader": "locnet-slam's loader (.bin as written)", "deskew": "slam
 FAMILIES = {"town": "training", "heldout": "held-out"}
 
 
-def segment(route: str, sensor: SensorProfile) -> str:
-    """The route's frames for ``sensor``: every pose at 10 Hz, every 2nd at 5 Hz (the route's poses are 10 Hz)."""
-    return SEGMENTS[route] + ("" if _step(sensor) == 1 else f":{_step(sensor)}")
+def segment(route: str, sensor: SensorProfile, whole: bool = False) -> str:
+    """The route's frames for ``sensor``: every pose at 10 Hz, every 2nd at 5 Hz (the route's poses are 10 Hz);
+    ``whole``: all of the route's poses, not the segment around its revisit."""
+    frames = f"0:{len(load_route(route))}" if whole else SEGMENTS[route]
+    return frames + ("" if _step(sensor) == 1 else f":{_step(sensor)}")
 
 
 def _step(sensor: SensorProfile) -> int:
@@ -179,7 +183,7 @@ def _stretches(revisits) -> str:
     return ", ".join(f"{a}-{b}" for a, b in revisits) or "none"
 
 
-def markdown(rows: dict, routes: list[str], world: str, sensor: SensorProfile) -> str:
+def markdown(rows: dict, routes: list[str], world: str, sensor: SensorProfile, frames: dict[str, str]) -> str:
     lines = [
         f"# Mapping side by side (simulated scans on real trajectories, {FAMILIES[world]} world family)",
         "",
@@ -213,7 +217,7 @@ def markdown(rows: dict, routes: list[str], world: str, sensor: SensorProfile) -
     for route in routes:
         info = rows.get(route)
         if info is None:
-            lines.append(f"| {route} | {segment(route, sensor)} | | not run yet |" + " |" * 12)
+            lines.append(f"| {route} | {frames[route]} | | not run yet |" + " |" * 12)
             continue
         for system in SYSTEMS:
             r = info["systems"].get(system)
@@ -317,13 +321,17 @@ def main() -> None:
         help="fingerprint method of locnet-slam's row (default: the config's, map.fingerprint_method)",
     )
     parser.add_argument(
-        "--out", type=Path, help="the Markdown table (default: tools/output/bench_mapping[_WORLD][_SENSOR].md)"
+        "--whole", action="store_true", help="each route's whole trajectory, not the segment around its revisit"
+    )
+    parser.add_argument(
+        "--out", type=Path, help="the Markdown table (default: tools/output/bench_mapping[_WORLD][_SENSOR][_whole].md)"
     )
     args = parser.parse_args()
     family = "" if args.world == "town" else f"-{args.world}"  # as the logs' folders (harness.log_folder)
     sensor = get_sensor(args.sensor)
     rate = "" if sensor.name == "hdl64" else f"_{sensor.name.replace('-', '_')}"
-    args.out = args.out or OUTPUT / f"bench_mapping{family.replace('-', '_')}{rate}.md"
+    args.out = args.out or OUTPUT / f"bench_mapping{family.replace('-', '_')}{rate}{'_whole' if args.whole else ''}.md"
+    frames = {route: segment(route, sensor, args.whole) for route in SEGMENTS}
     command = "tools/bench_mapping.py " + " ".join(sys.argv[1:])
 
     config = load_config()
@@ -331,18 +339,16 @@ def main() -> None:
     fingerprinter = load_fingerprinter(method, config.map.weights, config)
     RESULTS.mkdir(parents=True, exist_ok=True)
     cached = {
-        route: RESULTS / f"{route}{family}_{args.sensor}_{segment(route, sensor).replace(':', '-')}.json"
-        for route in SEGMENTS
+        route: RESULTS / f"{route}{family}_{args.sensor}_{frames[route].replace(':', '-')}.json" for route in SEGMENTS
     }
     # Every cached route shows in the table, in the documented order.
     rows = {route: json.loads(path.read_text()) for route, path in cached.items() if path.exists()}
     shown = [route for route in SEGMENTS if route in rows or route in args.routes]
     for route in args.routes:
-        frames = segment(route, sensor)
-        log = simulated_log(LOGS, route, frames, config, sensor=args.sensor, world=args.world)
-        info = rows.setdefault(route, {"frames": f"{len(log)} ({frames})", "systems": {}})
+        log = simulated_log(LOGS, route, frames[route], config, sensor=args.sensor, world=args.world)
+        info = rows.setdefault(route, {"frames": f"{len(log)} ({frames[route]})", "systems": {}})
         info["revisits"] = revisit_stretches(log.gt_poses, period=sensor.period)
-        folder = log_folder(LOGS, route, frames, 0, args.sensor, args.world)
+        folder = log_folder(LOGS, route, frames[route], 0, args.sensor, args.world)
         simulated = (folder / "sim.json").stat().st_mtime
         info["log_time"] = time.strftime("%Y-%m-%d %H:%M", time.localtime(simulated))
         for system in args.systems:
@@ -356,8 +362,8 @@ def main() -> None:
             info["systems"][system] = run_system(system, log, config, fingerprinter, sensor) | {"command": command}
             print(f"{route}: {system}: {info['systems'][system]}", flush=True)
             cached[route].write_text(json.dumps(info, indent=1))
-            args.out.write_text(markdown(rows, shown, args.world, sensor))
-    args.out.write_text(markdown(rows, shown, args.world, sensor))
+            args.out.write_text(markdown(rows, shown, args.world, sensor, frames))
+    args.out.write_text(markdown(rows, shown, args.world, sensor, frames))
     print(args.out.read_text())
 
 
