@@ -1,13 +1,16 @@
 """Fingerprinters: a scan's points (and ring ids) -> a fixed-length vector whose Euclidean distance ranks places.
 
 ``load_fingerprinter("locnet")`` wraps the trained branch G_W (default: the weights shipped with the package),
-``load_fingerprinter("locnet++")`` LocNet++ (ring histograms plus the Scan Context grid, ``locnet.model.LocNetPP``);
+``load_fingerprinter("locnet++")`` LocNet++ (ring histograms plus the Scan Context grid, ``locnet.model.LocNetPP``),
+``load_fingerprinter("locnet++sc")`` LocNet++ with the grid's azimuth spectrum appended;
 the handcrafted methods (fast-histogram, scan-context, spin-image, esf) share the same interface.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
+from functools import partial
 from importlib.resources import as_file, files
 from pathlib import Path
 
@@ -27,7 +30,7 @@ from locnet.representation import ring_histograms
 # Package data (pyproject.toml), so that every install has them; reproduce with tools/train_weights.sh.
 DEFAULT_WEIGHTS = files("locnet") / "weights" / "locnet_weights.pt"
 DEFAULT_PP_WEIGHTS = files("locnet") / "weights" / "locnetpp_weights.pt"
-METHODS = ("locnet", "locnet++", "fast-histogram", "scan-context", "spin-image", "esf")
+METHODS = ("locnet", "locnet++", "locnet++sc", "fast-histogram", "scan-context", "spin-image", "esf")
 
 
 class Fingerprinter:
@@ -48,11 +51,12 @@ class Fingerprinter:
 
 class LocNetFingerprinter(Fingerprinter):
     method = "locnet"
+    network = "locnet"  # the model whose weights it loads
 
     def __init__(self, weights: Path, threads: int | None = None):
         checkpoint = load_checkpoint(weights)
-        if checkpoint.model_config.method != self.method:
-            raise InputError(f"{weights}: weights of {checkpoint.model_config.method}, not of {self.method}")
+        if checkpoint.model_config.method != self.network:
+            raise InputError(f"{weights}: weights of {checkpoint.model_config.method}, not of {self.network}")
         self.model = checkpoint.build_model()
         self.representation: RepresentationConfig = checkpoint.representation
         self.dim = checkpoint.model_config.fingerprint_dim
@@ -87,6 +91,7 @@ class LocNetPPFingerprinter(LocNetFingerprinter):
     between two matched scans (``yaw_between``), which the rotation-invariant fingerprint cannot."""
 
     method = "locnet++"
+    network = "locnet++"
 
     @torch.no_grad()
     def batch_representations(self, images: np.ndarray, polar: np.ndarray, chunk: int = 512) -> np.ndarray:
@@ -115,6 +120,53 @@ class LocNetPPFingerprinter(LocNetFingerprinter):
         return sc.yaw_between(query_polar, match_polar)
 
 
+@dataclass(frozen=True)
+class SpectrumFusion:
+    """How ``locnet++sc`` weighs LocNet++'s fingerprint against the Scan Context grid's azimuth spectrum: each part
+    divided by its median pair distance, then weighted ``weight`` : 1 - ``weight``. Chosen on the training family
+    by tools/tune_fusion.py (best mean F1max at p = 3 m over its five KITTI drives); ``threshold``: the fused
+    distance at F1max on its KITTI 00 drive."""
+
+    harmonics: int = 8
+    weight: float = 0.5
+    fingerprint_scale: float = 17.202
+    spectrum_scale: float = 1.9722
+    threshold: float | None = 0.3621
+
+
+FUSION = SpectrumFusion()
+
+
+class LocNetPPSpectrumFingerprinter(LocNetPPFingerprinter):
+    """LocNet++'s fingerprint with the azimuth spectrum of the scan's Scan Context grid appended (``SpectrumFusion``):
+    both rotation invariant, so one Euclidean distance (and so the kd-tree) serves both. On worlds the network never
+    saw, the spectrum holds where the learned part falls short (docs/benchmarks.md)."""
+
+    method = "locnet++sc"
+
+    def __init__(self, weights: Path, threads: int | None = None, fusion: SpectrumFusion = FUSION):
+        super().__init__(weights, threads)
+        self.fusion = fusion
+        self.network_dim = self.dim
+        self.dim += sc.RINGS * fusion.harmonics
+        self.suggested_threshold = fusion.threshold
+
+    def fuse(self, fingerprints: np.ndarray, polar: np.ndarray) -> np.ndarray:
+        """(n, d) LocNet++ fingerprints and their (n, rings, sectors) grids -> (n, dim) fused fingerprints."""
+        f = self.fusion
+        spectrum = sc.azimuth_spectrum(polar, f.harmonics)
+        parts = [fingerprints * (f.weight / f.fingerprint_scale), spectrum * ((1 - f.weight) / f.spectrum_scale)]
+        return np.concatenate(parts, axis=-1).astype(np.float32)
+
+    def batch_representations(self, images: np.ndarray, polar: np.ndarray, chunk: int = 512) -> np.ndarray:
+        if len(images) == 0:
+            return np.empty((0, self.dim), np.float32)
+        return self.fuse(super().batch_representations(images, polar, chunk), polar)
+
+    def infer(self, representation: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        return self.fuse(super().infer(representation), representation[1])
+
+
 class HandcraftedFingerprinter(Fingerprinter):
     def __init__(self, method: str, describe_points: Callable[[np.ndarray], np.ndarray]):
         self.method = method
@@ -139,13 +191,17 @@ class ScanContextFingerprinter(Fingerprinter):
 
 
 def load_fingerprinter(
-    method: str = "locnet", weights: Path | str | None = None, threads: int | None = None
+    method: str = "locnet",
+    weights: Path | str | None = None,
+    threads: int | None = None,
+    fusion: SpectrumFusion = FUSION,
 ) -> Fingerprinter:
     """A fingerprinter by method name; ``weights`` None = the shipped weights (``DEFAULT_WEIGHTS``,
-    ``DEFAULT_PP_WEIGHTS``), ``threads`` torch's CPU threads (both LocNet and LocNet++ only)."""
+    ``DEFAULT_PP_WEIGHTS``), ``threads`` torch's CPU threads (the learned methods only); ``fusion``: locnet++sc's."""
     learned = {
         "locnet": (LocNetFingerprinter, DEFAULT_WEIGHTS),
         "locnet++": (LocNetPPFingerprinter, DEFAULT_PP_WEIGHTS),
+        "locnet++sc": (partial(LocNetPPSpectrumFingerprinter, fusion=fusion), DEFAULT_PP_WEIGHTS),
     }
     if method in learned:
         kind, default = learned[method]

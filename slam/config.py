@@ -259,7 +259,9 @@ class ChangesConfig(Section):
 class MapConfig(Section):
     map_voxel: float = Field(0.5, description="voxel size of the global map cloud (m)")
     fingerprint_method: str = Field(
-        "locnet++", description="locnet++ | locnet (the paper's) | fast-histogram | scan-context | spin-image | esf"
+        "locnet++",
+        description="locnet++ | locnet++sc (with the Scan Context spectrum) | locnet (the paper's) | fast-histogram | "
+        "scan-context | spin-image | esf",
     )
     weights: Path | None = Field(
         None, description="LocNet or LocNet++ weights file; None: the weights shipped with locnet"
@@ -372,7 +374,7 @@ class EvalConfig(Section):
     )
     frame_step: int = Field(5, description="evaluate every n-th scan of each trajectory")
     methods: list[str] = Field(
-        ["locnet++", "locnet", "fast-histogram", "scan-context", "spin-image", "esf"],
+        ["locnet++", "locnet++sc", "locnet", "fast-histogram", "scan-context", "spin-image", "esf"],
         description="fingerprint methods compared",
     )
     cross_session_sensor: str = Field(

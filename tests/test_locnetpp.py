@@ -187,3 +187,25 @@ def test_shipped_locnetpp_weights_load_and_are_rotation_invariant():
             np.linalg.norm(fingerprinter(turned(points, yaw), ring) - reference)
             < 0.2 * fingerprinter.suggested_threshold
         )
+
+
+def test_locnetpp_with_the_spectrum_is_rotation_invariant_and_weighs_both_parts():
+    network, fused = load_fingerprinter("locnet++"), load_fingerprinter("locnet++sc")
+    fusion = fused.fusion
+    assert fused.method == "locnet++sc" and fused.dim == network.dim + sc.RINGS * fusion.harmonics
+    assert fused.suggested_threshold == fusion.threshold
+    points, ring = street_scan(5, rings=64)
+    reference = fused(points, ring)
+    # the first part is LocNet++'s fingerprint, the rest the grid's azimuth spectrum, each with its weight
+    assert np.allclose(reference[: network.dim], network(points, ring) * fusion.weight / fusion.fingerprint_scale)
+    spectrum = sc.azimuth_spectrum(sc.scan_context(points), fusion.harmonics)
+    assert np.allclose(reference[network.dim :], spectrum * (1 - fusion.weight) / fusion.spectrum_scale)
+    # a column shift of the grid leaves the spectrum as it was: whole sectors give the same fingerprint
+    whole = fused(turned(points, 12.0 + 1e-3), ring)
+    assert np.linalg.norm(whole - reference) < 1e-3 * np.linalg.norm(reference)
+    assert np.linalg.norm(fused(turned(points, 95.0), ring) - reference) < 0.3 * fused.suggested_threshold
+    other = fused(*street_scan(6, rings=64))
+    assert np.linalg.norm(other - reference) > fused.suggested_threshold  # another street is no candidate
+    # the batch path (evaluation) gives what one scan gives
+    image, polar = fused.representation_of(points, ring)
+    assert np.allclose(fused.batch_representations(image[None], polar[None])[0], reference, atol=1e-6)

@@ -31,7 +31,7 @@ def main() -> None:
     frames = [log[i] for i in range(len(log))]
     kiss, _ = median_p95(odometry_only(frames, config).frame_ms)
     rows = [f"| KISS-ICP frame (baseline) | {kiss:.1f} | - | - | 1.00 |"]
-    for method in ("locnet", "locnet++"):
+    for method in ("locnet", "locnet++", "locnet++sc"):
         fingerprinter = load_fingerprinter(method, None, config)
         with frame_loop_threads():
             represent_ms, inputs = timings_ms(lambda f: fingerprinter.representation_of(f.points, f.ring), frames)

@@ -62,6 +62,15 @@ def _sector_lookup(sectors: int) -> tuple[np.ndarray, np.ndarray]:
     return np.append(starts, np.float32(np.inf)), lookup.astype(np.int64)
 
 
+def azimuth_spectrum(descriptor: np.ndarray, harmonics: int) -> np.ndarray:
+    """The magnitudes of the first ``harmonics`` terms of each ring's DFT over the sectors, flattened (..., rings *
+    harmonics): a column shift of the grid (a yaw of the scan) leaves them unchanged, so Euclidean distances of
+    them compare scans at any heading, as the column-shift distance does."""
+    grid = np.asarray(descriptor, dtype=np.float32)
+    magnitudes = np.abs(np.fft.rfft(grid, axis=-1))[..., :harmonics] / grid.shape[-1]
+    return magnitudes.reshape(*grid.shape[:-2], -1).astype(np.float32)
+
+
 def ring_key(descriptor: np.ndarray) -> np.ndarray:
     return np.asarray(descriptor).mean(axis=-1).astype(np.float32)
 

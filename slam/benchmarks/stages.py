@@ -61,7 +61,11 @@ from slam.verification import LoopVerifier
 
 OUTPUT = Path("tools/output")  # the source tree's results folder, relative to the working directory
 SENSOR_PERIOD_MS = 100.0  # HDL-64 at 10 Hz
-REPRESENTATIONS = {"locnet": "ring histograms", "locnet++": "ring histograms + Scan Context grid"}
+REPRESENTATIONS = {
+    "locnet": "ring histograms",
+    "locnet++": "ring histograms + Scan Context grid",
+    "locnet++sc": "ring histograms + Scan Context grid and its spectrum",
+}
 
 
 @dataclass(frozen=True)
