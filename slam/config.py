@@ -66,6 +66,12 @@ class OdometryConfig(Section):
         "None: data.max_range",
     )
     deskew: bool = Field(True, description="undo the motion within each sweep where the log has per-point times")
+    deskew_refine_deg: float | None = Field(
+        1.0,
+        gt=0.0,
+        description="after a frame whose registration turned this much (deg) away from the constant-velocity guess, "
+        "the next is deskewed with its own motion, registered once beforehand (None: never)",
+    )
     start_frames: int = Field(
         4,
         ge=0,

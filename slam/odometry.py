@@ -21,6 +21,12 @@ misses by several degrees and ICP can stop in a wrong minimum, which then sits i
 ``RegistrationRescue`` checks each result against the previous scan and, when it fits poorly, retries from
 other guesses and keeps the one that fits KISS-ICP's local map best (see there).
 
+The constant velocity also deskews badly where the turn rate changes fast (corner entries and exits): at 5 Hz a
+town corner's sweep turns up to 18 deg, several degrees unlike the last frame's. After a frame whose registration
+turned far from the constant-velocity guess, the next frame is registered once beforehand against the local map
+(which that registration only reads) and deskewed with the motion it finds; KISS-ICP then registers that scan,
+starting where the first registration ended.
+
 KISS-ICP also starts from standing still: a drive that starts in motion has its first sweeps left undeskewed
 and its first registrations guessed at no motion, and the odometry keeps the resulting offset between the
 first frames and the rest (decimetres at city speed). ``start_motion`` registers the first frames once
@@ -127,6 +133,7 @@ class RegistrationRescue:
         self.config = config
         self.previous = ScanContinuity(config)  # the previous frame's scan, placed by its pose
         self.guesses: dict[str, np.ndarray] = {}  # name -> world pose: this frame's other initial guesses
+        self.start: np.ndarray | None = None  # this frame's first initial guess where not the constant-velocity one
         self.unmatched = 0.0  # this frame's fit, as returned
         # this frame's winning guess, and the fits (against the local map) of the result it replaced and of its own
         self.rescue: tuple[str, float, float] | None = None
@@ -144,7 +151,8 @@ class RegistrationRescue:
                 points, voxel_map, guess, max_correspondance_distance=max_correspondance_distance, kernel=kernel
             )
 
-        pose = align(initial_guess)
+        pose = align(initial_guess if self.start is None else self.start)
+        self.start = None
         self.unmatched, self.rescue = 0.0, None
         if not self.config.rescue:
             return pose
@@ -257,6 +265,8 @@ class Odometry:
         self._scan = np.zeros((0, 3))  # the last deskewed, range-cropped scan, sensor frame at mid-sweep ...
         self._stamp_T_reference = np.eye(4)  # ... and that frame in the stamp's
         self._good_motion: tuple[np.ndarray, float] | None = None  # the last well-fitting frame's motion, seconds
+        self._refine_deskew = False  # the last registration turned far from its guess: deskew the next with its own
+        self.refined_deskews = 0  # frames deskewed with their own motion
         self.rescue: Rescue | None = None
         self.rescues: list[Rescue] = []
 
@@ -270,18 +280,28 @@ class Odometry:
 
     def register_frame(self, frame: Frame) -> np.ndarray:
         points, stamp_T_reference = frame.points, np.eye(4)
+        elapsed = self._seconds(self._stamps[-1], float(frame.stamp)) if self._stamps else self.data_config.frame_period
         if self.odometry_config.deskew and frame.times is not None and len(frame.times):
             velocity, seconds = self._icp.last_delta, self._frame_interval()  # identity for the first two frames
             reference = 0.5 * float(frame.times.min() + frame.times.max())  # mid-sweep (see the module docstring)
-            points = deskew_scan(points, frame.times, velocity, seconds, reference)
+            points = deskew_scan(frame.points, frame.times, velocity, seconds, reference)
+            if self._refine_deskew:
+                motion = self._registered_motion(points)
+                velocity = scaled_motion(motion, seconds / elapsed)
+                points = deskew_scan(frame.points, frame.times, velocity, seconds, reference)
+                self._registration.start = self._icp.last_pose @ motion  # where that registration ended
+                self.refined_deskews += 1
             stamp_T_reference = scaled_motion(velocity, reference / seconds)
-        elapsed = self._seconds(self._stamps[-1], float(frame.stamp)) if self._stamps else self.data_config.frame_period
         if self._stretch_initial_motion and self._stamps:
             self._icp.last_delta = scaled_motion(self._icp.last_delta, elapsed / self.data_config.frame_period)
             self._stretch_initial_motion = False
+        guess = self._icp.last_pose @ self._icp.last_delta
         self._registration.guesses = self._rescue_guesses(elapsed)
         self._scan, _ = self._icp.register_frame(points, np.array([]))
         self._registered(float(frame.stamp), elapsed)
+        limit = self.odometry_config.deskew_refine_deg
+        turned = Rotation.from_matrix((inv(guess) @ self._icp.last_pose)[:3, :3]).magnitude()
+        self._refine_deskew = limit is not None and len(self._stamps) >= 1 and np.degrees(turned) > limit
         self._stamp_T_reference = stamp_T_reference
         if self._world_T_kiss is None:  # KISS-ICP places the first scan at its first guess
             self._world_T_kiss = stamp_T_reference @ inv(self._icp.last_pose)
@@ -289,6 +309,21 @@ class Odometry:
         self.poses.append(pose)
         self._stamps.append(float(frame.stamp))
         return pose
+
+    def _registered_motion(self, points: np.ndarray) -> np.ndarray:
+        """The motion since the last frame that registering ``points`` (deskewed) to the local map gives, as
+        KISS-ICP registers a frame (its range crop, voxels, guess and threshold) but writing nothing."""
+        icp = self._icp
+        source, _ = KissICP.voxelize(icp, icp.preprocessor.preprocess(points, np.array([]), icp.last_delta))
+        sigma = icp.adaptive_threshold.get_threshold()
+        pose = self._registration.registration.align_points_to_map(
+            points=source,
+            voxel_map=icp.local_map,
+            initial_guess=icp.last_pose @ icp.last_delta,
+            max_correspondance_distance=3 * sigma,
+            kernel=sigma,
+        )
+        return inv(icp.last_pose) @ pose
 
     def _rescue_guesses(self, elapsed: float) -> dict[str, np.ndarray]:
         """Initial guesses besides the constant-velocity one, for a poor registration ``elapsed`` seconds after

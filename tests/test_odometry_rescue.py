@@ -25,9 +25,9 @@ def town_corner(tmp_path_factory) -> Path:
     return simulate_drive("town", "vlp16", 0, out, FrameRange(FIRST, 290), seed=0, progress=False)
 
 
-def run_odometry(log, rescue: bool) -> tuple[Odometry, np.ndarray, list[int]]:
+def run_odometry(log, rescue: bool, **overrides) -> tuple[Odometry, np.ndarray, list[int]]:
     """The odometry, its poses, and how many times each frame went through KISS-ICP's registration."""
-    config = load_config(overrides={"odometry.rescue": rescue})
+    config = load_config(overrides={"odometry.rescue": rescue} | {f"odometry.{k}": v for k, v in overrides.items()})
     odometry = Odometry(config.odometry, config.data)
     registration = odometry._registration.registration  # KISS-ICP's own
     align, calls = registration.align_points_to_map, []
@@ -66,9 +66,10 @@ def test_a_fast_turn_at_a_low_rate_is_rescued(town_corner):
 
 def test_good_frames_are_registered_once_and_as_without_the_rescue(town_corner):
     log = open_drive_log(town_corner, load_config().data)  # 10 Hz, the corner included: every frame is good
-    odometry, poses, calls = run_odometry(log, rescue=True)
+    # (the corner's frames get their deskew refined, one registration more each: not what this test counts)
+    odometry, poses, calls = run_odometry(log, rescue=True, deskew_refine_deg=None)
     assert calls == [1] * len(log) and odometry.rescues == []
-    _, unchecked, _ = run_odometry(log, rescue=False)
+    _, unchecked, _ = run_odometry(log, rescue=False, deskew_refine_deg=None)
     np.testing.assert_allclose(poses, unchecked, atol=1e-9)  # KISS-ICP's threaded sums differ in the last bits
 
 
@@ -94,3 +95,25 @@ def test_an_open_scene_is_not_rescued_into_standing_still(tmp_path, shared_file)
     odometry, poses, _ = run_odometry(log, rescue=True)
     assert odometry.rescues == [], odometry.rescues
     assert absolute_trajectory_error(log.gt_poses, poses).rmse < 0.4
+
+
+def test_a_5hz_corner_is_deskewed_with_its_own_motion(tmp_path):
+    # A sensor spinning at 5 Hz through the town's first corner: each sweep turns up to 18 deg there, several
+    # degrees unlike the previous frame's, so the constant-velocity deskew bends the scans.
+    log = open_drive_log(
+        simulate_drive("town", "hdl64-5hz", 0, tmp_path / "log", FrameRange(FIRST, 290, 2), progress=False),
+        load_config().data,
+    )
+    truth = log.gt_poses
+    errors, refined = {}, {}
+    for limit in (None, load_config().odometry.deskew_refine_deg):
+        odometry, poses, calls = run_odometry(log, rescue=True, deskew_refine_deg=limit)
+        # from the 5th frame on: the drive starts in motion, and run_odometry starts from standing still
+        steps = [pose_error(inv(truth[i - 1]) @ truth[i], inv(poses[i - 1]) @ poses[i]) for i in range(5, len(log))]
+        errors[limit] = np.array([(m, np.degrees(r)) for m, r in steps])
+        refined[limit] = odometry.refined_deskews
+    plain, refining = errors[None], errors[load_config().odometry.deskew_refine_deg]
+    assert refined[None] == 0 and 0 < max(refined.values()) < len(log) // 3, refined  # the corner's frames only
+    assert plain[:, 0].max() > 0.3, plain.max(axis=0)  # the constant-velocity deskew misses in the corner
+    assert refining[:, 0].max() < 0.7 * plain[:, 0].max(), (refining.max(axis=0), plain.max(axis=0))
+    assert refining[:, 0].mean() < plain[:, 0].mean(), (refining.mean(axis=0), plain.mean(axis=0))
