@@ -67,10 +67,11 @@ class OdometryConfig(Section):
     )
     deskew: bool = Field(True, description="undo the motion within each sweep where the log has per-point times")
     deskew_refine_deg: float | None = Field(
-        1.0,
+        None,
         gt=0.0,
         description="after a frame whose registration turned this much (deg) away from the constant-velocity guess, "
-        "the next is deskewed with its own motion, registered once beforehand (None: never)",
+        "the next is deskewed with its own motion, registered once beforehand (None: never; 1.0 for sensors at 5 Hz "
+        "or slower, see docs/benchmarks.md)",
     )
     start_frames: int = Field(
         4,

@@ -254,9 +254,6 @@ class Odometry:
         self._icp = _KissICP(kiss_config(odometry, data), odometry)
         if initial_motion is not None:
             self._icp.last_delta = initial_motion
-        # KISS-ICP's guess repeats last_delta over the next interval: the initial motion spans data.frame_period,
-        # and is stretched to the log's first interval once the second frame's stamp gives it.
-        self._stretch_initial_motion = initial_motion is not None
         self._world_T_kiss: np.ndarray | None = None  # puts the first frame's stamp at the identity
         self._registration: RegistrationRescue = self._icp.registration
         self.downsample_voxel = 0.5 * self._icp.config.mapping.voxel_size  # KISS-ICP's voxel for its map
@@ -292,9 +289,6 @@ class Odometry:
                 self._registration.start = self._icp.last_pose @ motion  # where that registration ended
                 self.refined_deskews += 1
             stamp_T_reference = scaled_motion(velocity, reference / seconds)
-        if self._stretch_initial_motion and self._stamps:
-            self._icp.last_delta = scaled_motion(self._icp.last_delta, elapsed / self.data_config.frame_period)
-            self._stretch_initial_motion = False
         guess = self._icp.last_pose @ self._icp.last_delta
         self._registration.guesses = self._rescue_guesses(elapsed)
         self._scan, _ = self._icp.register_frame(points, np.array([]))

@@ -67,9 +67,9 @@ def test_a_fast_turn_at_a_low_rate_is_rescued(town_corner):
 def test_good_frames_are_registered_once_and_as_without_the_rescue(town_corner):
     log = open_drive_log(town_corner, load_config().data)  # 10 Hz, the corner included: every frame is good
     # (the corner's frames get their deskew refined, one registration more each: not what this test counts)
-    odometry, poses, calls = run_odometry(log, rescue=True, deskew_refine_deg=None)
+    odometry, poses, calls = run_odometry(log, rescue=True)
     assert calls == [1] * len(log) and odometry.rescues == []
-    _, unchecked, _ = run_odometry(log, rescue=False, deskew_refine_deg=None)
+    _, unchecked, _ = run_odometry(log, rescue=False)
     np.testing.assert_allclose(poses, unchecked, atol=1e-9)  # KISS-ICP's threaded sums differ in the last bits
 
 
@@ -106,13 +106,13 @@ def test_a_5hz_corner_is_deskewed_with_its_own_motion(tmp_path):
     )
     truth = log.gt_poses
     errors, refined = {}, {}
-    for limit in (None, load_config().odometry.deskew_refine_deg):
+    for limit in (None, 1.0):  # off (the default) and the setting documented for sensors at 5 Hz
         odometry, poses, calls = run_odometry(log, rescue=True, deskew_refine_deg=limit)
         # from the 5th frame on: the drive starts in motion, and run_odometry starts from standing still
         steps = [pose_error(inv(truth[i - 1]) @ truth[i], inv(poses[i - 1]) @ poses[i]) for i in range(5, len(log))]
         errors[limit] = np.array([(m, np.degrees(r)) for m, r in steps])
         refined[limit] = odometry.refined_deskews
-    plain, refining = errors[None], errors[load_config().odometry.deskew_refine_deg]
+    plain, refining = errors[None], errors[1.0]
     assert refined[None] == 0 and 0 < max(refined.values()) < len(log) // 3, refined  # the corner's frames only
     assert plain[:, 0].max() > 0.3, plain.max(axis=0)  # the constant-velocity deskew misses in the corner
     assert refining[:, 0].max() < 0.7 * plain[:, 0].max(), (refining.max(axis=0), plain.max(axis=0))
