@@ -70,8 +70,8 @@ class OdometryConfig(Section):
         None,
         gt=0.0,
         description="after a frame whose registration turned this much (deg) away from the constant-velocity guess, "
-        "the next is deskewed with its own motion, registered once beforehand (None: never; 1.0 for sensors at 5 Hz "
-        "or slower, see docs/benchmarks.md)",
+        "the next is deskewed with its own motion, registered once beforehand (None: never, the default; at 1.0 it "
+        "helped some 5 Hz drives and hurt others, see docs/benchmarks.md)",
     )
     start_frames: int = Field(
         4,

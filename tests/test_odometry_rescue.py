@@ -106,7 +106,7 @@ def test_a_5hz_corner_is_deskewed_with_its_own_motion(tmp_path):
     )
     truth = log.gt_poses
     errors, refined = {}, {}
-    for limit in (None, 1.0):  # off (the default) and the setting documented for sensors at 5 Hz
+    for limit in (None, 1.0):  # off (the default) and on, as docs/benchmarks.md measures it
         odometry, poses, calls = run_odometry(log, rescue=True, deskew_refine_deg=limit)
         # from the 5th frame on: the drive starts in motion, and run_odometry starts from standing still
         steps = [pose_error(inv(truth[i - 1]) @ truth[i], inv(poses[i - 1]) @ poses[i]) for i in range(5, len(log))]
