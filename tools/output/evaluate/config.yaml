@@ -18,7 +18,11 @@ odometry:
   max_points_per_voxel: 20
   initial_threshold: 2.0
   min_motion_th: 0.1
+  threshold_range: 30.0
   deskew: true
+  deskew_refine_deg: null
+  start_frames: 4
+  max_threads: 0
   stamp_gap_factor: 1.5
   min_horizontal_constraint: 0.02
   max_speed: 50.0
@@ -83,6 +87,7 @@ loops:
   max_fingerprint_distance: null
   max_verifications: 3
   min_loop_interval: 3
+  index_backend: kdtree
 verification:
   background: false
   yaw_steps: 36
@@ -111,13 +116,39 @@ graph:
   robust_kernel: cauchy
   robust_k: 15.0
   batch_optimizer: lm
+quality:
+  pair_radius: 6.0
+  min_separation: 30.0
+  max_pairs: 200
+  voxel: 1.0
+  max_distance: 1.0
+  max_normal_z: 0.7
+  max_revisit_residual: 0.4
+  max_loop_residual: 0.5
+  max_loop_residual_deg: 2.0
+  stretch_gap: 5
+changes:
+  enabled: true
+  pair_radius: 4.0
+  pairs_per_keyframe: 2
+  max_range: 30.0
+  max_normal_z: 0.7
+  max_distance: 0.8
+  free_margin: 1.0
+  angular_resolution_deg: 1.0
+  transient_keyframes: 5
+  voxel: 1.0
+  min_points: 15
+  min_pairs: 2
+  dilate: 1
 map:
   map_voxel: 0.5
-  fingerprint_method: locnet
+  fingerprint_method: locnet++
   weights: null
 reloc:
   particles: 2000
   top_k: 1
+  index_backend: kdtree
   observation_sigma: 3.0
   motion_sigma_t: 0.1
   motion_sigma_yaw_deg: 1.0
@@ -182,6 +213,7 @@ eval:
   frame_step: 5
   methods:
   - locnet++
+  - locnet++sc
   - locnet
   - fast-histogram
   - scan-context
