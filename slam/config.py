@@ -172,6 +172,10 @@ class VerificationConfig(Section):
         0.05, description="a loop may disagree with odometry by at most this share of the travel between its keyframes"
     )
     odometry_slack: float = Field(2.0, description="... plus this much (m)")
+    heading_slack_deg: float = Field(
+        15.0, description="a loop may turn the query away from odometry's heading by at most this (deg) ..."
+    )
+    heading_drift_deg_per_m: float = Field(0.02, description="... plus this per metre travelled between its keyframes")
     max_loop_offset: float = Field(10.0, description="registered offset between the two keyframes, at most (m)")
     stability_shift: float = Field(
         1.5, description="ICP is restarted from the result shifted this far in 4 directions (m)"

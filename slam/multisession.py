@@ -231,7 +231,8 @@ class SessionLinker:
         for earlier, earlier_placement, earlier_travel in self._pending:
             predicted = inv(self.poses[closure.match]) @ earlier_placement @ chain_pose
             path = abs(travelled - earlier_travel) + abs(self.travel[closure.match] - self.travel[earlier.match])
-            if self.verifier.correction(predicted, closure.match_T_query) <= self.verifier.allowed_correction(path):
+            distance, turn = self.verifier.correction(predicted, closure.match_T_query)
+            if distance <= self.verifier.allowed_correction(path) and turn <= self.verifier.allowed_turn(path):
                 earlier.accepted, earlier.reason = True, "accepted"
                 self._pending.clear()
                 self._place(placement, travelled, closure.match)

@@ -20,6 +20,10 @@ LocNet fingerprints are rotation invariant, so a candidate says nothing about th
      odometry predicts and the one ICP found) is at most ``max_odometry_disagreement`` times the distance
      travelled since the match, plus ``odometry_slack`` (odometry drift grows with travel; far beyond
      that the match is more likely a look-alike place than drift);
+   - odometry heading: the loop may turn the query away from the heading odometry predicts by at most
+     ``heading_slack_deg`` plus ``heading_drift_deg_per_m`` per metre travelled. Odometry's heading drifts far
+     more slowly than its position, while a row of identical facades also matches a drive the other way
+     round: on the held-out family's KITTI 00 two such look-alikes, 10 m and 180 deg off, passed every other gate;
    - stability: ICP restarted from the result shifted by ``stability_shift`` metres (forward, back,
      left, right) and turned by +-``stability_yaw_deg`` must come back to it within
      ``stability_tolerance`` m / ``stability_tolerance_deg``. Fitness and RMSE cannot see a corridor or
@@ -183,10 +187,16 @@ class LoopVerifier:
         where no odometry connects the two keyframes: another session not yet placed)."""
         return self.config.max_odometry_disagreement * travelled + self.config.odometry_slack
 
+    def allowed_turn(self, travelled: float) -> float:
+        """The largest heading correction (deg) to odometry a loop may make after ``travelled`` metres."""
+        return self.config.heading_slack_deg + self.config.heading_drift_deg_per_m * travelled
+
     @staticmethod
-    def correction(predicted_match_T_query: np.ndarray, match_T_query: np.ndarray) -> float:
-        """Distance (m) between the relative pose odometry predicts and the one registration found."""
-        return float(np.linalg.norm((inv(predicted_match_T_query) @ match_T_query)[:3, 3]))
+    def correction(predicted_match_T_query: np.ndarray, match_T_query: np.ndarray) -> tuple[float, float]:
+        """Distance (m) and angle (deg) between the relative pose odometry predicts and the one registration found."""
+        difference = inv(predicted_match_T_query) @ match_T_query
+        cos = np.clip((np.trace(difference[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+        return float(np.linalg.norm(difference[:3, 3])), float(np.degrees(np.arccos(cos)))
 
     def verify(
         self,
@@ -219,7 +229,8 @@ class LoopVerifier:
             )
         query_submap, match_submap = (s() if callable(s) else self._prepared(s) for s in (query_submap, match_submap))
         match_T_query, fitness, rmse, yaw = self.register(query_submap, match_submap)
-        correction = self.correction(odometry_match_T_query, match_T_query)
+        correction, turn = self.correction(odometry_match_T_query, match_T_query)
+        allowed_turn = self.allowed_turn(travelled)
         offset = float(np.linalg.norm(match_T_query[:3, 3]))
         if offset > c.max_loop_offset:
             reason = f"registration offset {offset:.1f} m > {c.max_loop_offset:.1f} m"
@@ -229,6 +240,8 @@ class LoopVerifier:
             reason = f"rmse {rmse:.2f} m > {c.max_rmse:.2f} m"
         elif correction > allowed:
             reason = f"correction {correction:.1f} m > {allowed:.1f} m allowed after {travelled:.0f} m of travel"
+        elif turn > allowed_turn:
+            reason = f"turns {turn:.0f} deg off odometry's heading > {allowed_turn:.0f} deg allowed"
         else:
             reason = "accepted"
         spread = (np.nan, np.nan)
@@ -248,6 +261,7 @@ class LoopVerifier:
             extra={
                 "coarse_yaw": yaw,
                 "correction": correction,
+                "turn_deg": turn,
                 "travelled": travelled,
                 "instability_m": spread[0],
                 "instability_deg": spread[1],

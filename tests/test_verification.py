@@ -34,7 +34,8 @@ def test_recovers_yaw_and_offset_of_a_rotated_copy(verifier, submap):
     match = submap(0)
     truth = se2_to_se3(1.5, -0.8, np.radians(137.0))  # match_T_query: a revisit driving the other way
     query = transform_points(inv(truth), match)
-    closure = verifier.verify(LoopCandidate(7, 0, 0.1), query, match, np.eye(4), travelled=200.0)
+    odometry = se2_to_se3(0.0, 0.0, np.radians(130.0))  # odometry knows the heading, 7 deg off after 200 m
+    closure = verifier.verify(LoopCandidate(7, 0, 0.1), query, match, odometry, travelled=200.0)
     assert closure.accepted, closure.reason
     translation, rotation = pose_error(truth, closure.match_T_query)
     assert translation < 0.05 and np.degrees(rotation) < 0.5
@@ -66,3 +67,12 @@ def test_rejects_what_odometry_rules_out(verifier, submap):
     # A perfect geometric match that odometry places 40 m away after only 50 m of travel: a look-alike.
     closure = verifier.verify(LoopCandidate(1, 0, 0.1), match, match, se2_to_se3(40.0, 0, 0), travelled=50.0)
     assert not closure.accepted and "odometry" in closure.reason
+
+
+def test_rejects_a_look_alike_the_other_way_round(verifier, submap):
+    match = submap(0)
+    # The same place, but odometry says the drive came back the other way: a perfect match at 180 deg off
+    # odometry's heading is a symmetric look-alike (a row of identical facades), however well it fits.
+    closure = verifier.verify(LoopCandidate(1, 0, 0.1), match, match, se2_to_se3(0, 0, np.pi), travelled=300.0)
+    assert not closure.accepted and "heading" in closure.reason, closure.reason
+    assert closure.fitness > 0.95  # every other gate would have passed
