@@ -198,6 +198,17 @@ class GraphConfig(Section):
         "lm",
         description="final batch optimizer: lm (Levenberg-Marquardt, robust kernel) or gnc (graduated non-convexity)",
     )
+    prune_residual_m: float | None = Field(
+        1.0,
+        gt=0,
+        description="after the final optimization, a loop the optimized map disagrees with by more than this (m) "
+        "... (null: keep every loop)",
+    )
+    prune_residual_deg: float = Field(
+        3.0,
+        gt=0,
+        description="... or by more than this (deg) is dropped, the worst first, and the graph optimized again",
+    )
 
 
 class QualityConfig(Section):

@@ -145,7 +145,7 @@ class Mapper:
 
     def finish(self) -> MappingResult:
         """The verdicts still out, then a batch optimization over the whole graph; the keyframes take their
-        optimized poses."""
+        optimized poses, and a loop the optimization dropped as contradicted by the map is marked rejected."""
         with self.timed("verification wait"):
             verdicts = self.loop_closer.verdicts(wait=True)
         self.close()
@@ -155,6 +155,7 @@ class Mapper:
         with self.timed("batch optimization"):
             for keyframe, pose in zip(self.keyframes, self.graph.optimize()):
                 keyframe.pose = pose
+            self.graph.reject_dropped(self.loops)
         odometry = np.stack(self.odometry_poses)
         keyframe_frames = np.array([kf.frame_index for kf in self.keyframes])
         keyframe_poses = np.stack([kf.pose for kf in self.keyframes])

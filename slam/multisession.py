@@ -93,7 +93,9 @@ class MapGraph:
         for loop in self.loops:
             if loop.accepted:
                 graph.add_loop(loop.query, loop.match, loop.match_T_query)
-        return graph, graph.optimize()
+        poses = graph.optimize()
+        graph.reject_dropped(self.loops)
+        return graph, poses
 
 
 def read_map_graph(prior: PriorMap) -> MapGraph:

@@ -3,7 +3,10 @@
 Nodes are ``X(i)`` for keyframe ``i``. Factors: a prior on ``X(0)``, odometry ``BetweenFactorPose3``
 between consecutive keyframes of one chain (a multi-session map holds one chain per session; a later chain is tied
 to the first only by loops), and loop ``BetweenFactorPose3(X(match), X(query), match_T_query)`` under
-a robust kernel so that a false loop that slipped through verification is down-weighted, not obeyed.
+a robust kernel so that a false loop that slipped through verification is down-weighted, not obeyed. After the
+final optimization a loop the optimized map still disagrees with (``prune_residual_m`` / ``prune_residual_deg``)
+is dropped, the worst first, and the graph optimized again without it: down-weighted is not gone, and a map
+should not keep a loop its other loops contradict.
 
 A second graph holds the same factors with their plain Gaussian models: g2o cannot store robust
 kernels, and GNC applies its own robust loss to Gaussian factors.
@@ -18,7 +21,7 @@ import numpy as np
 from gtsam.symbol_shorthand import X
 
 from slam.config import GraphConfig
-from slam.types import DataError
+from slam.types import DataError, LoopClosure, inv, pose_error
 
 
 def _sigmas(translation: float, rotation_deg: float) -> np.ndarray:
@@ -45,6 +48,12 @@ class PoseGraph:
                 kernels[config.robust_kernel].Create(config.robust_k), self.loop_gaussian
             )
         )
+        self._clear()
+        self._loops_added = 0
+        self._loop_numbers: list[int] = []  # each loop's number in the order add_loop was called
+        self.dropped_loops: list[tuple[int, float, float]] = []  # (number, m, deg) of the loops pruning dropped
+
+    def _clear(self) -> None:
         self.graph = gtsam.NonlinearFactorGraph()  # what the optimizers see
         self.gaussian_graph = gtsam.NonlinearFactorGraph()  # same factors, Gaussian models (g2o, GNC)
         self.loop_factor_indices: list[int] = []
@@ -53,6 +62,8 @@ class PoseGraph:
         self._new_factors = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()
         self._odometry_poses: list[np.ndarray] = []
+        self._chain_starts: list[bool] = []
+        self._loops: list[tuple[int, int, np.ndarray]] = []
 
     def __len__(self) -> int:
         return len(self._odometry_poses)
@@ -89,9 +100,16 @@ class PoseGraph:
         self._new_values.insert(X(i), initial)
         self.estimate.insert(X(i), initial)
         self._odometry_poses.append(np.asarray(odometry_pose, dtype=float).copy())
+        self._chain_starts.append(new_chain)
         return i
 
     def add_loop(self, query: int, match: int, match_T_query: np.ndarray) -> None:
+        self._loop_numbers.append(self._loops_added)
+        self._loops_added += 1
+        self._loops.append((query, match, np.asarray(match_T_query, dtype=float).copy()))
+        self._add_loop_factor(query, match, match_T_query)
+
+    def _add_loop_factor(self, query: int, match: int, match_T_query: np.ndarray) -> None:
         measured = gtsam.Pose3(match_T_query)
         self.loop_factor_indices.append(self.graph.size())
         self._add(
@@ -119,7 +137,39 @@ class PoseGraph:
         return np.stack(self._odometry_poses)
 
     def optimize(self) -> np.ndarray:
-        """Batch optimization over the whole graph from the current estimate; returns (K,4,4) poses."""
+        """Batch optimization over the whole graph from the current estimate, then pruning: while a loop's residual
+        exceeds the limits, the worst is dropped (``dropped_loops``) and the graph optimized again. (K,4,4) poses."""
+        poses = self._optimize_batch()
+        limit_m, limit_deg = self.config.prune_residual_m, self.config.prune_residual_deg
+        while limit_m is not None and self._loops:
+            residuals = np.array([self._residual(poses, loop) for loop in self._loops])
+            excess = np.maximum(residuals[:, 0] / limit_m, residuals[:, 1] / limit_deg)
+            worst = int(np.argmax(excess))
+            if excess[worst] <= 1.0:
+                break
+            self.dropped_loops.append((self._loop_numbers.pop(worst), *map(float, residuals[worst])))
+            del self._loops[worst]
+            self._rebuild()
+            poses = self._optimize_batch()
+        return poses
+
+    @staticmethod
+    def _residual(poses: np.ndarray, loop: tuple[int, int, np.ndarray]) -> tuple[float, float]:
+        query, match, match_T_query = loop
+        metres, radians = pose_error(match_T_query, inv(poses[match]) @ poses[query])
+        return metres, float(np.degrees(radians))
+
+    def _rebuild(self) -> None:
+        """The same keyframes and loops (less any dropped), from the current estimate."""
+        estimate, odometry, chain_starts, loops = self.estimate, self._odometry_poses, self._chain_starts, self._loops
+        self._clear()
+        for i, (pose, new_chain) in enumerate(zip(odometry, chain_starts)):
+            self.add_keyframe(pose, initial=estimate.atPose3(X(i)).matrix(), new_chain=new_chain)
+        for loop in loops:
+            self._add_loop_factor(*loop)
+        self._loops = loops
+
+    def _optimize_batch(self) -> np.ndarray:
         if self._new_factors.size() or self._new_values.size():
             self.update()
         if self.config.batch_optimizer == "gnc" and self.loop_factor_indices:
@@ -136,6 +186,13 @@ class PoseGraph:
             ).optimize()
         self.estimate = result
         return self.poses()
+
+    def reject_dropped(self, loops: list[LoopClosure]) -> None:
+        """Mark the loops pruning dropped as rejected: ``loops``' accepted ones, in the order they were added."""
+        accepted = [loop for loop in loops if loop.accepted]
+        for number, metres, degrees in self.dropped_loops:
+            accepted[number].accepted = False
+            accepted[number].reason = f"inconsistent with the optimized map: {metres:.2f} m / {degrees:.1f} deg off"
 
     def error(self) -> float:
         return float(self.graph.error(self.estimate))

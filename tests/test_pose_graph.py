@@ -1,11 +1,12 @@
-"""Pose graph: a drifting square closed by a loop, a false loop under robust kernels, g2o round trip."""
+"""Pose graph: a drifting square closed by a loop, a false loop under robust kernels and dropped by pruning, g2o
+round trip."""
 
 import numpy as np
 import pytest
 
 from slam.config import GraphConfig
 from slam.pose_graph import PoseGraph, load_g2o
-from slam.types import inv, se2_to_se3
+from slam.types import LoopClosure, inv, se2_to_se3
 
 
 def square(side_steps: int = 10, step: float = 2.0) -> np.ndarray:
@@ -67,6 +68,37 @@ def test_loop_reduces_drift_and_false_loop_does_not_wreck_it(optimizer):
     assert error_false < 0.3 * error_open, (
         f"false loop wrecked the graph: {error_false:.2f} m vs open {error_open:.2f} m"
     )
+
+
+def test_a_loop_the_optimized_map_contradicts_is_dropped_and_marked_rejected(tmp_path):
+    truth = square()
+    last = len(truth) - 1
+    true_loop = (last, 0, inv(truth[0]) @ truth[last])
+    false_loop = (20, 0, np.eye(4))  # the far corners, 20 m+ apart, said to coincide
+
+    def mapped(config: GraphConfig, loops) -> tuple[PoseGraph, np.ndarray]:
+        graph = build(drifted(truth), config)
+        for loop in loops:
+            graph.add_loop(*loop)
+        return graph, graph.optimize()
+
+    only_true, only_true_poses = mapped(GraphConfig(), [true_loop])
+    assert only_true.dropped_loops == []
+
+    graph, poses = mapped(GraphConfig(), [true_loop, false_loop])
+    [(number, metres, degrees)] = graph.dropped_loops
+    assert number == 1 and metres > 10.0, graph.dropped_loops
+    np.testing.assert_allclose(poses, only_true_poses, atol=1e-3)  # as if the false loop had never been added
+    closures = [LoopClosure(q, m, 0.0, T, 0.9, 0.1, True, "accepted") for q, m, T in (true_loop, false_loop)]
+    graph.reject_dropped(closures)
+    assert closures[0].accepted
+    assert not closures[1].accepted and closures[1].reason.startswith("inconsistent with the optimized map")
+    graph.save_g2o(tmp_path / "graph.g2o")
+    assert len(load_g2o(tmp_path / "graph.g2o")[1]) == last + 1  # odometry chain + the true loop
+
+    kept, kept_poses = mapped(GraphConfig(prune_residual_m=None), [true_loop, false_loop])
+    assert kept.dropped_loops == []
+    assert position_rmse(kept_poses, truth) > position_rmse(poses, truth)
 
 
 def test_g2o_round_trip(tmp_path):
