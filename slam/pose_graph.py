@@ -49,7 +49,6 @@ class PoseGraph:
             )
         )
         self._clear()
-        self._loops_added = 0
         self._loop_numbers: list[int] = []  # each loop's number in the order add_loop was called
         self.dropped_loops: list[tuple[int, float, float]] = []  # (number, m, deg) of the loops pruning dropped
 
@@ -104,8 +103,7 @@ class PoseGraph:
         return i
 
     def add_loop(self, query: int, match: int, match_T_query: np.ndarray) -> None:
-        self._loop_numbers.append(self._loops_added)
-        self._loops_added += 1
+        self._loop_numbers.append(len(self._loop_numbers) + len(self.dropped_loops))
         self._loops.append((query, match, np.asarray(match_T_query, dtype=float).copy()))
         self._add_loop_factor(query, match, match_T_query)
 

@@ -47,7 +47,7 @@ from scipy.spatial import cKDTree
 
 from slam.config import VerificationConfig
 from slam.geometry import cloud_with_normals, point_cloud, voxel_centroids
-from slam.types import LoopCandidate, LoopClosure, inv, pose_error, se2_to_se3, transform_points
+from slam.types import LoopCandidate, LoopClosure, pose_error, se2_to_se3, transform_points
 
 reg = o3d.pipelines.registration
 
@@ -194,9 +194,8 @@ class LoopVerifier:
     @staticmethod
     def correction(predicted_match_T_query: np.ndarray, match_T_query: np.ndarray) -> tuple[float, float]:
         """Distance (m) and angle (deg) between the relative pose odometry predicts and the one registration found."""
-        difference = inv(predicted_match_T_query) @ match_T_query
-        cos = np.clip((np.trace(difference[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
-        return float(np.linalg.norm(difference[:3, 3])), float(np.degrees(np.arccos(cos)))
+        metres, radians = pose_error(predicted_match_T_query, match_T_query)
+        return metres, float(np.degrees(radians))
 
     def verify(
         self,
