@@ -74,10 +74,11 @@ class OdometryConfig(Section):
         "helped some 5 Hz drives and hurt others, see docs/benchmarks.md)",
     )
     start_frames: int = Field(
-        4,
+        40,
         ge=0,
-        description="a drive that starts in motion: its first this many frames are registered once beforehand and "
-        "odometry starts with the motion they end with (0: start from standing still, as KISS-ICP)",
+        description="the drive's first this many frames are registered once beforehand, the first half again backwards "
+        "against the second half's map; odometry starts from that map and motion (0: from standing still and an "
+        "empty map, as KISS-ICP)",
     )
     max_threads: int = Field(
         0, ge=0, description="KISS-ICP registration threads, at most (0: every core; map-batch sets it per worker)"

@@ -35,7 +35,7 @@ from slam.map_changes import MapChanges, current_map_cloud
 from slam.map_io import PriorMap, Session, frame_poses_from_keyframes, save_prior_map, session_info
 from slam.map_quality import MapQuality, assess_map
 from slam.metrics import absolute_trajectory_error, kitti_drift
-from slam.odometry import Odometry, start_motion
+from slam.odometry import Odometry, OdometryStart, register_start
 from slam.odometry_health import OdometryHealth
 from slam.pose_graph import PoseGraph
 from slam.sim.truth import first_pose, ground_truth_in_map_frame
@@ -84,10 +84,10 @@ class Mapper:
     ``extra["verdict_frame"]`` is that frame's index). ``graph`` holds the current keyframe estimate.
     """
 
-    def __init__(self, config: PipelineConfig, fingerprinter: Fingerprinter, initial_motion: np.ndarray | None = None):
+    def __init__(self, config: PipelineConfig, fingerprinter: Fingerprinter, start: OdometryStart | None = None):
         self.config = config
         self.fingerprinter = fingerprinter
-        self.odometry = Odometry(config.odometry, config.data, initial_motion)
+        self.odometry = Odometry(config.odometry, config.data, start)
         self.health = OdometryHealth(config.odometry)
         self.selector = KeyframeSelector(config.keyframes)
         self.detector = LoopDetector(config.loops, fingerprinter.suggested_threshold)
@@ -255,14 +255,14 @@ class Mapper:
         return closures
 
 
-def log_start_motion(log: DriveLog, config: PipelineConfig) -> np.ndarray | None:
-    """How the drive moves at its start, from its first ``odometry.start_frames`` frames (``start_motion``): the
-    ``initial_motion`` of the odometry that maps it."""
+def log_start(log: DriveLog, config: PipelineConfig) -> OdometryStart | None:
+    """How the drive starts, from its first ``odometry.start_frames`` frames (``register_start``): the ``start`` of
+    the odometry that maps it."""
     if config.odometry.start_frames == 0:
         return None
     ignore = lambda index, error: None  # noqa: E731  the frame loop reports bad frames
     frames = iter_frames(log, config.data.on_bad_frame, on_skip=ignore)
-    return start_motion(
+    return register_start(
         (frame for _, frame in islice(frames, config.odometry.start_frames)), config.odometry, config.data
     )
 
@@ -301,13 +301,13 @@ class MappingPipeline:
             return self._run()
 
     def _run(self) -> MappingResult:
-        motion = log_start_motion(self.log, self.config)
+        start = log_start(self.log, self.config)
         if self.prior is None:
-            mapper = self.mapper = Mapper(self.config, self.fingerprinter, motion)
+            mapper = self.mapper = Mapper(self.config, self.fingerprinter, start)
         else:
             from slam.multisession import ExtendingMapper  # it builds on this module
 
-            mapper = self.mapper = ExtendingMapper(self.config, self.fingerprinter, self.prior, motion)
+            mapper = self.mapper = ExtendingMapper(self.config, self.fingerprinter, self.prior, start)
         if self.log.gt_poses is not None and self.prior is None:
             self.viz.log_trajectory("slam/ground_truth", inv(self.log.gt_poses[0]) @ self.log.gt_poses)
         skip = lambda index, error: mapper.skip(str(error))  # noqa: E731

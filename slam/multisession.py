@@ -32,6 +32,7 @@ from slam.map_io import (
 )
 from slam.map_quality import MapQuality, assess_map
 from slam.mapping import Mapper, MappingResult
+from slam.odometry import OdometryStart
 from slam.pose_graph import PoseGraph, load_g2o
 from slam.relocalization.pipeline import submap_source
 from slam.relocalization.tracking import SubmapSource
@@ -285,10 +286,10 @@ class ExtendingMapper(Mapper):
         config: PipelineConfig,
         fingerprinter: Fingerprinter,
         prior: PriorMap,
-        initial_motion: np.ndarray | None = None,
+        start: OdometryStart | None = None,
     ):
         check_compatible(prior, fingerprinter)
-        super().__init__(config, fingerprinter, initial_motion)
+        super().__init__(config, fingerprinter, start)
         self.prior = prior
         self.prior_graph = read_map_graph(prior)
         self.linker = SessionLinker(

@@ -27,10 +27,14 @@ turned far from the constant-velocity guess, the next frame is registered once b
 (which that registration only reads) and deskewed with the motion it finds; KISS-ICP then registers that scan,
 starting where the first registration ended.
 
-KISS-ICP also starts from standing still: a drive that starts in motion has its first sweeps left undeskewed
-and its first registrations guessed at no motion, and the odometry keeps the resulting offset between the
-first frames and the rest (decimetres at city speed). ``start_motion`` registers the first frames once
-beforehand; ``Odometry`` then starts with the motion they end with.
+KISS-ICP also starts from standing still and from an empty local map. A drive that starts in motion has its first
+sweeps left undeskewed and its first registrations guessed at no motion; and while the local map holds only a few
+scans, their ground rings, which move with the sensor, pull each registration towards no motion. The odometry
+keeps the resulting offset between the first frames and the rest for good: decimetres at city speed, and 3.6 m
+over the first 20 frames of the simulated training town at KITTI 00's frame 2240, where KISS-ICP even ran
+backwards at 2.4 m/s. ``register_start`` registers the first frames once beforehand, then the first half of them
+again, backwards, against the local map of the second half (registered after that start-up); ``Odometry`` starts
+from that map and the motion it gives the first frame.
 """
 
 from __future__ import annotations
@@ -244,16 +248,19 @@ class _KissICP(KissICP):
 class Odometry:
     """``register_frame(frame) -> world_T_sensor`` at the frame's stamp (first frame at the identity).
 
-    ``initial_motion``: the motion over one ``data.frame_period`` the drive starts with (``start_motion``; None:
-    standing still). ``rescue``: the last frame's ``Rescue`` (None when its constant-velocity registration was
-    kept); ``rescues``: all of them."""
+    ``start``: how the drive starts (``register_start``; None: standing still, an empty local map). ``rescue``: the
+    last frame's ``Rescue`` (None when its constant-velocity registration was kept); ``rescues``: all of them."""
 
-    def __init__(self, odometry: OdometryConfig, data: DataConfig, initial_motion: np.ndarray | None = None):
+    def __init__(self, odometry: OdometryConfig, data: DataConfig, start: OdometryStart | None = None):
         self.odometry_config = odometry
         self.data_config = data
         self._icp = _KissICP(kiss_config(odometry, data), odometry)
-        if initial_motion is not None:
-            self._icp.last_delta = initial_motion
+        if start is not None:
+            # The first frame registers to the start's map from the identity; a frame "before" it, one motion back,
+            # makes the start's motion its deskew and the constant-velocity guess of the second.
+            self._icp.local_map.add_points(start.local_map)
+            self._icp.last_pose = inv(start.motion)
+            self._icp.last_delta = start.motion
         self._world_T_kiss: np.ndarray | None = None  # puts the first frame's stamp at the identity
         self._registration: RegistrationRescue = self._icp.registration
         self.downsample_voxel = 0.5 * self._icp.config.mapping.voxel_size  # KISS-ICP's voxel for its map
@@ -360,14 +367,44 @@ class Odometry:
         return inv(self.poses[-2]) @ self.poses[-1] if len(self.poses) >= 2 else np.eye(4)
 
 
-def start_motion(frames: Iterable[Frame], odometry: OdometryConfig, data: DataConfig) -> np.ndarray | None:
-    """The motion over one ``data.frame_period`` at the end of ``frames`` (a drive's first few), registered by a
-    throwaway ``Odometry``: the ``initial_motion`` of the one that then registers the drive from its start. None
-    for fewer than three frames (the first two registrations carry the start-up error themselves)."""
-    scratch, stamps = Odometry(odometry, data), []
+@dataclass(frozen=True)
+class OdometryStart:
+    """How a drive starts (``register_start``): its motion over one ``data.frame_period`` at the first frame, and the
+    local map around it (points, in the first frame's sensor frame at mid-sweep) that ``Odometry`` starts from."""
+
+    motion: np.ndarray
+    local_map: np.ndarray
+
+
+def register_start(frames: Iterable[Frame], odometry: OdometryConfig, data: DataConfig) -> OdometryStart | None:
+    """The start of a drive from its first few ``frames``: registered once by a throwaway ``Odometry``, whose first
+    frames carry its start-up error; then the first half of them again, last to first, by a KISS-ICP whose local map
+    holds the second half's scans where that registration placed them. None for fewer than three frames."""
+    frames = list(frames)
+    if len(frames) < 3:
+        return None
+    scratch = Odometry(odometry, data)
+    poses, scans, stamps = [], [], []  # KISS-ICP's poses (mid-sweep) and map voxels of each frame
     for frame in frames:
         scratch.register_frame(frame)
+        poses.append(scratch._icp.last_pose.copy())
+        scans.append(scratch._icp.last_downsampled)
         stamps.append(float(frame.stamp))
-    if len(stamps) < 3:
-        return None
-    return scaled_motion(scratch.last_delta, data.frame_period / scratch._seconds(*stamps[-2:]))
+    half = len(frames) // 2
+    backward = KissICP(kiss_config(odometry, data))
+    for j in range(half, len(frames)):
+        backward.local_map.update(scans[j], poses[j])
+    velocity, seconds = inv(poses[half]) @ poses[half + 1], scratch._seconds(stamps[half], stamps[half + 1])
+    backward.last_pose, backward.last_delta = poses[half].copy(), inv(velocity)
+    for i in range(half - 1, -1, -1):
+        frame, points = frames[i], frames[i].points
+        if odometry.deskew and frame.times is not None and len(frame.times):
+            interval = scratch._seconds(stamps[i], stamps[i + 1])
+            reference = 0.5 * float(frame.times.min() + frame.times.max())  # mid-sweep, as Odometry deskews
+            points = deskew_scan(points, frame.times, scaled_motion(velocity, interval / seconds), interval, reference)
+        cropped, _ = backward.register_frame(points, np.array([]))
+        poses[i], scans[i] = backward.last_pose.copy(), backward.voxelize(cropped)[1]
+    first = inv(poses[0])
+    local_map = np.concatenate([transform_points(first @ pose, scan) for pose, scan in zip(poses, scans)])
+    motion = scaled_motion(first @ poses[1], data.frame_period / scratch._seconds(stamps[0], stamps[1]))
+    return OdometryStart(motion, local_map)

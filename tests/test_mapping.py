@@ -16,7 +16,7 @@ from slam.datasets.registry import open_drive_log
 from slam.datasets.scans import iter_frames
 from slam.fingerprints import load_fingerprinter
 from slam.map_io import load_prior_map
-from slam.mapping import Mapper, MappingPipeline, log_start_motion
+from slam.mapping import Mapper, MappingPipeline, log_start
 from slam.odometry import Odometry, deskew_scan, scaled_motion
 from slam.relocalization import CONVERGED, TRACKING
 from slam.sim import simulate_drive
@@ -235,7 +235,7 @@ def test_synchronous_verification_reproduces_verification_on_the_frame_loop(revi
     assert not config.verification.background and result.loops_accepted >= 2, _loops(result)
     # Each verdict arrives in the step of its own keyframe.
     assert all(loop.extra["verdict_frame"] == result.keyframes[loop.query].frame_index for loop in result.loops)
-    reference = InlineVerificationMapper(config, fingerprinter, log_start_motion(log, config))
+    reference = InlineVerificationMapper(config, fingerprinter, log_start(log, config))
     for _, frame in iter_frames(log):
         reference.step(frame)
     expected = reference.finish()

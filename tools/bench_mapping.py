@@ -52,6 +52,7 @@ import time
 from pathlib import Path
 
 from slam.benchmarks.harness import (
+    FAMILIES,
     REVISIT_GAP_SECONDS,
     REVISIT_MIN_LENGTH,
     REVISIT_RADIUS,
@@ -97,7 +98,6 @@ NAMES = {
     "map-closures": "MapClosures (its pipeline, defaults)",
 }
 OWN_INPUT = {"loader": "locnet-slam's loader (.bin as written)", "deskew": "slam.odometry, per-point times"}
-FAMILIES = {"town": "training", "heldout": "held-out"}
 
 
 def segment(route: str, sensor: SensorProfile, whole: bool = False) -> str:

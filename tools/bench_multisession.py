@@ -20,8 +20,10 @@ line in child processes.
 Logs are simulated once into tools/output/bench_logs (gitignored; ``slam.benchmarks.harness``), the maps go to
 tools/output/bench_logs/bench_multisession_maps/ROUTE_FRAMES_METHOD (``--reuse-maps``: the maps already there, no
 mapping run); the table goes to tools/output/bench_multisession.md. The fingerprint is the product's default.
+``--world heldout`` runs it all in the held-out world family, which no training or tuning run sees (the README's
+figures; its maps and tables carry ``_heldout`` in their names).
 
-    .venv/bin/python tools/bench_multisession.py
+    .venv/bin/python tools/bench_multisession.py --world heldout
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from slam.benchmarks.harness import (
+    FAMILIES,
     is_true_loop,
     load_average,
     peak_rss,
@@ -119,8 +122,9 @@ MERGE_TABLE = ["| maps merged | result | inter-session loops | false (> 0.5 m / 
 
 def merge_heading(args, method: str) -> str:
     return (
-        f"Merging maps, simulated scans on the real KITTI {args.route[5:]} trajectory, frames {args.frames} (hdl64, "
-        f"{method} fingerprints), `.venv/bin/python tools/bench_multisession.py --merge-only`; {load_average()} at "
+        f"Merging maps, simulated scans on the real KITTI {args.route[5:]} trajectory ({FAMILIES[args.world]} world "
+        f"family), frames {args.frames} (hdl64, {method} fingerprints), `.venv/bin/python tools/bench_multisession.py "
+        f"--world {args.world} --merge-only`; {load_average()} at "
         "the end. Halves: `locnet-slam map LOG --frames ...`, then `locnet-slam merge A B` (no known relative pose)."
     )
 
@@ -177,6 +181,10 @@ def main() -> None:
     parser.add_argument("--frames", default="2240:3440")
     parser.add_argument("--starts", type=int, default=20, help="relocalization starts of session 3")
     parser.add_argument("--start-frames", type=int, default=60, help="frames per relocalization start")
+    parser.add_argument(
+        "--world", default="town", choices=list(FAMILIES),
+        help="world family: town (training, the default) or heldout (evaluation only)",
+    )  # fmt: skip
     parser.add_argument("--other-town", default="procedural:11", help="route of the other town (merge refusal)")
     parser.add_argument("--other-frames", default="0:300")
     parser.add_argument("--reuse-maps", action="store_true", help="figures from the maps already written")
@@ -188,16 +196,19 @@ def main() -> None:
     config = load_config()
     fingerprinter = load_fingerprinter(config.map.fingerprint_method, config.map.weights, config)
     selection = args.frames.replace(":", "-")
-    maps = LOGS / "bench_multisession_maps" / f"{args.route}_{selection}_{fingerprinter.method}"
+    family = "" if args.world == "town" else f"_{args.world}"  # the training family's files keep their names
+    maps = LOGS / "bench_multisession_maps" / f"{args.route}{family}_{selection}_{fingerprinter.method}"
     if args.merge_only:
-        log = simulated_log(LOGS, args.route, args.frames, config)
-        other_log = simulated_log(LOGS, args.other_town, args.other_frames, config)
+        log = simulated_log(LOGS, args.route, args.frames, config, world=args.world)
+        other_log = simulated_log(LOGS, args.other_town, args.other_frames, config, world=args.world)
         merges = merge_rows(log, other_log, args.other_town, maps, args.reuse_maps)
         text = "\n".join([merge_heading(args, fingerprinter.method), "", *MERGE_TABLE, *merges]) + "\n"
         print(text)
-        (OUTPUT / "bench_multisession_merge.md").write_text(text)
+        (OUTPUT / f"bench_multisession_merge{family}.md").write_text(text)
         return
-    logs = [simulated_log(LOGS, args.route, args.frames, config, session=k) for k in range(SESSIONS + 1)]
+    logs = [
+        simulated_log(LOGS, args.route, args.frames, config, session=k, world=args.world) for k in range(SESSIONS + 1)
+    ]
     print(load_average(), flush=True)
     runs = [map_log(logs[k], config, fingerprinter, maps / f"s{k}", args.reuse_maps) for k in range(SESSIONS)]
     chain = [maps / "s0"]
@@ -229,13 +240,16 @@ def main() -> None:
         reloc_rows.append(reloc_row(f"{path.name} ({len(load_prior_map(path).sessions)} session(s))", *result))
         print(reloc_rows[-1], flush=True)
 
-    other_log = simulated_log(LOGS, args.other_town, args.other_frames, config)
+    other_log = simulated_log(LOGS, args.other_town, args.other_frames, config, world=args.world)
     merges = merge_rows(logs[0], other_log, args.other_town, maps, args.reuse_maps)
     print("\n".join(merges), flush=True)
 
-    command = f".venv/bin/python tools/bench_multisession.py --route {args.route} --frames {args.frames}"
+    command = (
+        f".venv/bin/python tools/bench_multisession.py --world {args.world} --route {args.route} --frames {args.frames}"
+    )
     lines = [
-        f"Multi-session maps, simulated scans on the real KITTI {args.route[5:]} trajectory, frames {args.frames} "
+        f"Multi-session maps, simulated scans on the real KITTI {args.route[5:]} trajectory ({FAMILIES[args.world]} "
+        f"world family), frames {args.frames} "
         f"(hdl64, {fingerprinter.method} fingerprints), `{command}`; {load_average()} at the end",
         "",
         "| map | session | ATE, single-session map | ATE in this map, own alignment | ... one alignment for all |",
@@ -264,7 +278,7 @@ def main() -> None:
     ]
     text = "\n".join(lines) + "\n"
     print(text)
-    (OUTPUT / "bench_multisession.md").write_text(text)
+    (OUTPUT / f"bench_multisession{family}.md").write_text(text)
 
 
 if __name__ == "__main__":

@@ -42,7 +42,7 @@ from scipy.spatial import cKDTree
 from slam.config import PipelineConfig
 from slam.datasets import DriveLog, FrameRange, open_drive_log
 from slam.datasets.base import SubsetLog
-from slam.mapping import MappingResult, log_start_motion
+from slam.mapping import MappingResult, log_start
 from slam.metrics import absolute_trajectory_error, kitti_drift
 from slam.odometry import Odometry, scaled_motion
 from slam.relocalization import RelocalizationPipeline
@@ -104,6 +104,9 @@ def read_into_page_cache(folder: Path | str) -> None:
 # --- simulated logs ------------------------------------------------------------------------------------------
 
 
+FAMILIES = {"town": "training", "heldout": "held-out"}  # world family -> what it is for
+
+
 def log_folder(
     logs: Path, route: str, frames: str, session: int = 0, sensor: str = "hdl64", world: str = "town"
 ) -> Path:
@@ -161,7 +164,7 @@ def odometry_only(log, config: PipelineConfig) -> OdometryRun:
     poses, deltas, frame_ms = [], [], []
     started = time.perf_counter()
     with frame_loop_threads():
-        odometry = Odometry(config.odometry, config.data, log_start_motion(log, config))
+        odometry = Odometry(config.odometry, config.data, log_start(log, config))
         for i in range(len(log)):
             frame = log[i]
             registered = time.perf_counter()
