@@ -74,11 +74,18 @@ class OdometryConfig(Section):
         "helped some 5 Hz drives and hurt others, see docs/benchmarks.md)",
     )
     start_frames: int = Field(
-        40,
+        4,
         ge=0,
-        description="the drive's first this many frames are registered once beforehand, the first half again backwards "
-        "against the second half's map; odometry starts from that map and motion (0: from standing still and an "
-        "empty map, as KISS-ICP)",
+        description="a drive that starts in motion: its first this many frames are registered once beforehand and "
+        "odometry starts with the motion they end with (0: start from standing still, as KISS-ICP)",
+    )
+    start_map_frames: int = Field(
+        0,
+        ge=0,
+        description="instead, this many first frames are registered beforehand, the first half again backwards against "
+        "the second half's map, and odometry starts from that map and motion (0: off, the default; at 40 it mended "
+        "a 3.6 m start-up error of the training family's KITTI 00 stretch but made the demo's map worse, see "
+        "docs/benchmarks.md)",
     )
     max_threads: int = Field(
         0, ge=0, description="KISS-ICP registration threads, at most (0: every core; map-batch sets it per worker)"

@@ -256,15 +256,14 @@ class Mapper:
 
 
 def log_start(log: DriveLog, config: PipelineConfig) -> OdometryStart | None:
-    """How the drive starts, from its first ``odometry.start_frames`` frames (``register_start``): the ``start`` of
-    the odometry that maps it."""
-    if config.odometry.start_frames == 0:
+    """How the drive starts, from its first ``odometry.start_map_frames`` or else ``start_frames`` frames
+    (``register_start``): the ``start`` of the odometry that maps it."""
+    count = config.odometry.start_map_frames or config.odometry.start_frames
+    if count == 0:
         return None
     ignore = lambda index, error: None  # noqa: E731  the frame loop reports bad frames
     frames = iter_frames(log, config.data.on_bad_frame, on_skip=ignore)
-    return register_start(
-        (frame for _, frame in islice(frames, config.odometry.start_frames)), config.odometry, config.data
-    )
+    return register_start((frame for _, frame in islice(frames, count)), config.odometry, config.data)
 
 
 class MappingPipeline:

@@ -32,9 +32,10 @@ sweeps left undeskewed and its first registrations guessed at no motion; and whi
 scans, their ground rings, which move with the sensor, pull each registration towards no motion. The odometry
 keeps the resulting offset between the first frames and the rest for good: decimetres at city speed, and 3.6 m
 over the first 20 frames of the simulated training town at KITTI 00's frame 2240, where KISS-ICP even ran
-backwards at 2.4 m/s. ``register_start`` registers the first frames once beforehand, then the first half of them
-again, backwards, against the local map of the second half (registered after that start-up); ``Odometry`` starts
-from that map and the motion it gives the first frame.
+backwards at 2.4 m/s. ``register_start`` registers the first frames once beforehand; ``Odometry`` then starts with the motion they end with. With
+``odometry.start_map_frames`` it also registers the first half of them again, backwards, against the local map of
+the second half (registered after that start-up), and ``Odometry`` starts from that map and the motion it gives the
+first frame (off by default: see the config).
 """
 
 from __future__ import annotations
@@ -256,11 +257,12 @@ class Odometry:
         self.data_config = data
         self._icp = _KissICP(kiss_config(odometry, data), odometry)
         if start is not None:
-            # The first frame registers to the start's map from the identity; a frame "before" it, one motion back,
-            # makes the start's motion its deskew and the constant-velocity guess of the second.
-            self._icp.local_map.add_points(start.local_map)
-            self._icp.last_pose = inv(start.motion)
             self._icp.last_delta = start.motion
+            if len(start.local_map):
+                # The first frame registers to the start's map from the identity; a frame "before" it, one motion
+                # back, makes the start's motion its deskew and the constant-velocity guess of the second.
+                self._icp.local_map.add_points(start.local_map)
+                self._icp.last_pose = inv(start.motion)
         self._world_T_kiss: np.ndarray | None = None  # puts the first frame's stamp at the identity
         self._registration: RegistrationRescue = self._icp.registration
         self.downsample_voxel = 0.5 * self._icp.config.mapping.voxel_size  # KISS-ICP's voxel for its map
@@ -369,17 +371,19 @@ class Odometry:
 
 @dataclass(frozen=True)
 class OdometryStart:
-    """How a drive starts (``register_start``): its motion over one ``data.frame_period`` at the first frame, and the
-    local map around it (points, in the first frame's sensor frame at mid-sweep) that ``Odometry`` starts from."""
+    """How a drive starts (``register_start``): its motion over one ``data.frame_period``, and the local map around
+    the first frame (points, in its sensor frame at mid-sweep; none: an empty map) that ``Odometry`` starts from."""
 
     motion: np.ndarray
     local_map: np.ndarray
 
 
 def register_start(frames: Iterable[Frame], odometry: OdometryConfig, data: DataConfig) -> OdometryStart | None:
-    """The start of a drive from its first few ``frames``: registered once by a throwaway ``Odometry``, whose first
-    frames carry its start-up error; then the first half of them again, last to first, by a KISS-ICP whose local map
-    holds the second half's scans where that registration placed them. None for fewer than three frames."""
+    """The start of a drive from its first few ``frames``, registered once by a throwaway ``Odometry``: the motion
+    at their end, and no local map. With ``odometry.start_map_frames``, the first half of them is then registered
+    again, last to first, by a KISS-ICP whose local map holds the second half's scans where the throwaway odometry
+    placed them (after its own start-up error): the start's local map and the motion at the first frame. None for
+    fewer than three frames (the first two registrations carry the start-up error themselves)."""
     frames = list(frames)
     if len(frames) < 3:
         return None
@@ -390,6 +394,9 @@ def register_start(frames: Iterable[Frame], odometry: OdometryConfig, data: Data
         poses.append(scratch._icp.last_pose.copy())
         scans.append(scratch._icp.last_downsampled)
         stamps.append(float(frame.stamp))
+    if not odometry.start_map_frames:
+        motion = scaled_motion(scratch.last_delta, data.frame_period / scratch._seconds(*stamps[-2:]))
+        return OdometryStart(motion, np.zeros((0, 3)))
     half = len(frames) // 2
     backward = KissICP(kiss_config(odometry, data))
     for j in range(half, len(frames)):
