@@ -31,11 +31,11 @@ KISS-ICP also starts from standing still and from an empty local map. A drive th
 sweeps left undeskewed and its first registrations guessed at no motion; and while the local map holds only a few
 scans, their ground rings, which move with the sensor, pull each registration towards no motion. The odometry
 keeps the resulting offset between the first frames and the rest for good: decimetres at city speed, and 3.6 m
-over the first 20 frames of the simulated training town at KITTI 00's frame 2240, where KISS-ICP even ran
-backwards at 2.4 m/s. ``register_start`` registers the first frames once beforehand; ``Odometry`` then starts with the motion they end with. With
-``odometry.start_map_frames`` it also registers the first half of them again, backwards, against the local map of
-the second half (registered after that start-up), and ``Odometry`` starts from that map and the motion it gives the
-first frame (off by default: see the config).
+over the first 20 frames of the simulated training town at KITTI 00's frame 2240, where the drive moves forwards at
+2.4 m/s and KISS-ICP ran backwards. ``register_start`` registers the first frames once beforehand; ``Odometry``
+then starts with the motion they end with. With ``odometry.start_map_frames`` it also registers the first half of
+them again, backwards, against the local map of the second half (registered after that start-up), and
+``Odometry`` starts from that map and the motion it gives the first frame (off by default: see the config).
 """
 
 from __future__ import annotations
