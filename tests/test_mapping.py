@@ -130,6 +130,17 @@ def test_cli_writes_a_map_and_refuses_foreign_folders(drive, tmp_path):
     assert (foreign / "notes.txt").read_text() == "keep me"
 
 
+def test_cli_maps_with_the_default_fingerprint_and_records_it(drive, tmp_path):
+    out = tmp_path / "default_method"
+    result = CliRunner().invoke(app, ["map", str(drive), "--out", str(out), "--frames", "0:12"])
+    assert result.exit_code == 0, result.output
+    prior = load_prior_map(out)
+    default = load_fingerprinter()
+    assert prior.fingerprint_method == load_config().map.fingerprint_method == default.method == "locnet++"
+    assert prior.manifest["fingerprint"]["dim"] == default.dim == prior.fingerprints.shape[1]
+    assert prior.weights_sha256 == default.weights_sha256
+
+
 def test_odometry_poses_refer_to_the_scan_stamp(tmp_path):
     """Regression: KISS-ICP's own deskew expresses each scan (and pose) at its sweep's last point, 0.1 s
     after the stamp the ground truth and the simulator use; through a 90 deg corner that alone put the

@@ -1,18 +1,19 @@
 """Fingerprint index at fleet scale: single-query time, build time, memory and recall@1 of every
 ``locnet.index.FingerprintIndex`` backend (kdtree, faiss exact, faiss HNSW) for 1e4 to 1e6 keyframes.
 
-Fingerprints are LocNet++'s (the default fingerprinter, 32-d). Real ones first: the scans of two sessions of the
-simulated town (``--frames`` of the route, session 0 the mapping drive, session 1 the later drive with a shifted
-driving line and a changed world; simulated once into tools/output/bench_logs). A fleet's map is then drawn to
-match their statistics: ``n / --visits`` places, session 0's real fingerprints plus new places drawn from a
-Gaussian with the real fingerprints' mean and covariance, and each keyframe a place plus a revisit change drawn
-from a Gaussian with the covariance of (session 1 - session 0) fingerprints at the same route pose. Queries,
-one at a time as the relocalizer asks: session 1's real fingerprints, then fresh revisits of random places up to
-``--queries``. recall@1: the share of queries whose nearest keyframe is the exact one (faiss IndexFlatL2);
+Fingerprints are the default fingerprinter's (``map.fingerprint_method``) or ``--method``'s. Real ones first: the
+scans of two sessions of the simulated town (``--frames`` of the route, session 0 the mapping drive, session 1 the
+later drive with a shifted driving line and a changed world; simulated once into tools/output/bench_logs). A
+fleet's map is then drawn to match their statistics: ``n / --visits`` places, session 0's real fingerprints plus
+new places drawn from a Gaussian with the real fingerprints' mean and covariance, and each keyframe a place plus a
+revisit change drawn from a Gaussian with the covariance of (session 1 - session 0) fingerprints at the same route
+pose. Queries, one at a time as the relocalizer asks: session 1's real fingerprints, then fresh revisits of random
+places up to ``--queries``. recall@1: the share of queries whose nearest keyframe is the exact one (faiss IndexFlatL2);
 memory: the index object serialized, its data included. Ratios are to the kd-tree in the same run.
 
     .venv/bin/python tools/bench_index.py                      # 1e4 to 1e6; ~20 min at load 10 on 2 cores
     .venv/bin/python tools/bench_index.py --sizes 1e4,1e5 --queries 1000
+    .venv/bin/python tools/bench_index.py --sizes 1e4,1e6 --method locnet++sc --out tools/output/bench_index_locnet++sc.md
 """
 
 from __future__ import annotations
@@ -37,10 +38,11 @@ OUTPUT = Path(__file__).resolve().parent / "output"
 LOGS = OUTPUT / "bench_logs"
 
 
-def real_fingerprints(route: str, frames: str, config) -> tuple[np.ndarray, np.ndarray, str]:
-    """LocNet++ fingerprints of sessions 0 and 1 over the same route poses (cached next to the logs)."""
-    fingerprinter = load_fingerprinter(config.map.fingerprint_method, config.map.weights, config)
-    cache = LOGS / f"bench_index_{route}_{frames.replace(':', '-')}_{(fingerprinter.weights_sha256 or 'none')[:12]}.npz"
+def real_fingerprints(route: str, frames: str, method: str, config) -> tuple[np.ndarray, np.ndarray, str]:
+    """``method``'s fingerprints of sessions 0 and 1 over the same route poses (cached next to the logs)."""
+    fingerprinter = load_fingerprinter(method, config.map.weights, config)
+    weights = (fingerprinter.weights_sha256 or "none")[:12]
+    cache = LOGS / f"bench_index_{route}_{frames.replace(':', '-')}_{fingerprinter.method}_{weights}.npz"
     if cache.is_file():
         stored = np.load(cache)
         return stored["s0"], stored["s1"], fingerprinter.method
@@ -108,6 +110,7 @@ def main() -> None:
     parser.add_argument("--frames", default="::4", help="route poses of the real sessions (A:B:STEP)")
     parser.add_argument("--visits", type=int, default=10, help="keyframes per place: sessions over the same streets")
     parser.add_argument("--ef-search", default="16,32,64,128", help="HNSW efSearch values timed on one graph")
+    parser.add_argument("--method", help="fingerprint method (default: the config's, map.fingerprint_method)")
     parser.add_argument("--out", type=Path, default=OUTPUT / "bench_index.md")
     args = parser.parse_args()
     import faiss
@@ -115,7 +118,8 @@ def main() -> None:
     config = load_config()
     sizes = [int(float(s)) for s in args.sizes.split(",")]
     ef_values = [int(e) for e in args.ef_search.split(",")]
-    session0, session1, method = real_fingerprints(args.route, args.frames, config)
+    method = args.method or config.map.fingerprint_method
+    session0, session1, method = real_fingerprints(args.route, args.frames, method, config)
     print(
         f"{len(session0)} real {method} fingerprints per session, {session0.shape[1]}-d; {load_average()}", flush=True
     )
@@ -130,7 +134,8 @@ def main() -> None:
         f"HNSW M {m}, efConstruction {efc}; the product's efSearch is {efs} (`hnsw` in the config). Keyframes: "
         f"{args.visits} per place; places: {len(session0)} real plus Gaussian draws; queries: "
         f"{min(args.queries, len(session1))} real session-1 fingerprints plus fresh revisits, {args.queries} in all. "
-        f"Command: `.venv/bin/python tools/bench_index.py --sizes {args.sizes} --queries {args.queries}`.",
+        f"Command: `.venv/bin/python tools/bench_index.py --sizes {args.sizes} --queries {args.queries}"
+        f"{f' --method {args.method}' if args.method else ''}`.",
     )  # fmt: skip
     for n in sizes:
         data, queries = fleet.keyframes(n, args.visits), None
