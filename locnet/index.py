@@ -4,7 +4,8 @@ Backends:
   kdtree  scipy cKDTree, exact (the default; no extra dependency)
   faiss   faiss IndexFlatL2, exact brute force
   hnsw    faiss IndexHNSWFlat, approximate: a graph search, for maps of very many keyframes
-  auto    hnsw when faiss is installed and the map has at least ``AUTO_HNSW_MIN`` fingerprints, else kdtree
+  auto    with faiss installed: hnsw from ``AUTO_HNSW_MIN`` fingerprints on, below that faiss for fingerprints of more
+          than ``AUTO_EXACT_FAISS_DIM`` values; else kdtree
 
 faiss is the ``faiss`` extra: pip install 'locnet-slam[faiss]'.
 """
@@ -19,6 +20,10 @@ FAISS_HINT = "pip install 'locnet-slam[faiss]'"
 # ``auto`` picks hnsw from this map size on: below it the exact kd-tree answers within a millisecond and builds
 # far faster than the graph (tools/bench_index.py).
 AUTO_HNSW_MIN = 200_000
+# ... and below it, exact faiss for long fingerprints: a kd-tree degrades towards a scan of every point as the
+# dimension grows (locnet++sc's 192 values at 1e4 keyframes: 4.6 ms a query, exact faiss 0.32 ms; LocNet++'s 32:
+# 0.07 ms both; tools/bench_index.py). Measured at those two lengths only: the limit lies between them.
+AUTO_EXACT_FAISS_DIM = 64
 # HNSW graph degree and beam widths (faiss's names), chosen with tools/bench_index.py on LocNet++ fingerprints:
 # efSearch is the smallest of those timed that found the exact nearest keyframe for every query at 1e6.
 HNSW_M = 16
@@ -57,8 +62,11 @@ class FingerprintIndex:
         if backend not in BACKENDS:
             raise ValueError(f"unknown index backend {backend!r}; known: {', '.join(BACKENDS)}")
         if backend == "auto":
-            large = len(self.fingerprints) >= AUTO_HNSW_MIN
-            backend = "hnsw" if large and faiss_available() else "kdtree"
+            backend = "kdtree"
+            if faiss_available() and len(self.fingerprints) >= AUTO_HNSW_MIN:
+                backend = "hnsw"
+            elif faiss_available() and self.fingerprints.shape[1] > AUTO_EXACT_FAISS_DIM:
+                backend = "faiss"
         self.backend = backend
         d = self.fingerprints.shape[1]
         if backend == "kdtree":

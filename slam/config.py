@@ -17,8 +17,9 @@ from locnet.index import FAISS_HINT, faiss_available
 
 IndexBackend = Literal["kdtree", "faiss", "hnsw", "auto"]
 INDEX_BACKEND_HELP = (
-    "fingerprint index: kdtree (exact) | faiss (exact) | hnsw (approximate, for very large maps) | auto (hnsw "
-    "for large maps when faiss is installed, else kdtree); faiss and hnsw need faiss-cpu"
+    "fingerprint index: kdtree (exact) | faiss (exact) | hnsw (approximate, for very large maps) | auto (with "
+    "faiss installed: hnsw for large maps, faiss for long fingerprints such as locnet++sc's, else kdtree); faiss and "
+    "hnsw need faiss-cpu"
 )
 
 

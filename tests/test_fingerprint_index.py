@@ -58,6 +58,16 @@ def test_auto_picks_hnsw_for_large_maps_only(monkeypatch):
     assert FingerprintIndex(data[:-1], "auto").backend == "kdtree"
 
 
+def test_auto_searches_long_fingerprints_with_exact_faiss(monkeypatch):
+    pytest.importorskip("faiss")
+    data, queries = clustered(d=fingerprint_index.AUTO_EXACT_FAISS_DIM + 1)
+    index = FingerprintIndex(data, "auto")
+    assert index.backend == "faiss"
+    exact = FingerprintIndex(data, "kdtree")
+    assert index.query(queries, k=3)[1].tolist() == exact.query(queries, k=3)[1].tolist()
+    assert FingerprintIndex(clustered()[0], "auto").backend == "kdtree"  # short ones keep the kd-tree
+
+
 def test_missing_faiss_is_a_clear_error(monkeypatch):
     data, queries = clustered()
     monkeypatch.setitem(sys.modules, "faiss", None)  # import faiss now raises ImportError
