@@ -11,20 +11,7 @@ WORK="${1:-/tmp/locnet_train}"
 SLAM="${SLAM:-.venv/bin/locnet-slam}"
 mkdir -p "$WORK"
 DATA=()
-simulate() {  # world/route seed, sensor, session, lateral offset of the session's driving line (m)
-  local out="$WORK/p$1-$2-s$3"
-  [ -d "$out" ] || "$SLAM" simulate --route "procedural:$1" --seed "$1" --sensor "$2" --session "$3" --frames ::4 \
-    --set "sim.lateral_offset=$4" --out "$out"
-  DATA+=(--data "$out")
-}
-simulate 31 hdl64 0 0.3; simulate 31 hdl64 1 1.5
-simulate 32 hdl64 0 0.3; simulate 32 vlp16 1 1.0
-simulate 33 vlp16 0 0.3; simulate 33 vlp16 1 1.0
-simulate 34 os1-128 0 0.3; simulate 34 hdl64 2 1.5
-simulate 35 hdl64 0 0.3; simulate 35 os1-128 1 1.0
-simulate 36 hdl64 0 0.3; simulate 36 hdl64 1 2.0
-simulate 37 hdl64 0 0.3; simulate 37 vlp16 1 1.0
-simulate 38 os1-128 0 0.3; simulate 38 hdl64 1 1.5
+source tools/training_drives.sh
 OUT=locnet/weights/locnet_weights.pt
 "$SLAM" train "${DATA[@]}" --out "$OUT" --set train.hard_negatives=0.5 --set train.augment.copies=1 \
   --set train.max_positives=11000 --set train.epochs=6 --set train.threads=2   # writes locnet_weights.yaml too
