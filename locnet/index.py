@@ -63,10 +63,11 @@ class FingerprintIndex:
             raise ValueError(f"unknown index backend {backend!r}; known: {', '.join(BACKENDS)}")
         if backend == "auto":
             backend = "kdtree"
-            if faiss_available() and len(self.fingerprints) >= AUTO_HNSW_MIN:
-                backend = "hnsw"
-            elif faiss_available() and self.fingerprints.shape[1] > AUTO_EXACT_FAISS_DIM:
-                backend = "faiss"
+            if faiss_available():
+                if len(self.fingerprints) >= AUTO_HNSW_MIN:
+                    backend = "hnsw"
+                elif self.fingerprints.shape[1] > AUTO_EXACT_FAISS_DIM:
+                    backend = "faiss"
         self.backend = backend
         d = self.fingerprints.shape[1]
         if backend == "kdtree":

@@ -58,7 +58,7 @@ def test_auto_picks_hnsw_for_large_maps_only(monkeypatch):
     assert FingerprintIndex(data[:-1], "auto").backend == "kdtree"
 
 
-def test_auto_searches_long_fingerprints_with_exact_faiss(monkeypatch):
+def test_auto_searches_long_fingerprints_with_exact_faiss():
     pytest.importorskip("faiss")
     data, queries = clustered(d=fingerprint_index.AUTO_EXACT_FAISS_DIM + 1)
     index = FingerprintIndex(data, "auto")
