@@ -48,11 +48,12 @@ def test_odometry_only_baseline_poses_deltas_and_times(tiny_log):
 
 
 def test_peak_rss_sees_a_temporary_allocation():
-    before = harness.rss_mib()
-    result, peak = harness.peak_rss(lambda: float(np.ones(80 * 2**20 // 8).sum()))  # 80 MiB, freed on return
-    assert result == 80 * 2**20 // 8
-    assert peak >= before + 60
-    assert harness.rss_mib() < peak
+    result, peak = harness.peak_rss(lambda: float(np.ones(160 * 2**20 // 8).sum()))  # 160 MiB, freed on return
+    after = harness.rss_mib()
+    assert result == 160 * 2**20 // 8
+    # Against the RSS after the call, not before it: what an earlier test left (garbage, file pages the kernel
+    # may reclaim) can shrink RSS before the high-water mark is reset and hide part of the allocation.
+    assert peak >= after + 120
     assert harness.peak_rss_mib() >= peak
 
 
