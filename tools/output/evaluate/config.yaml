@@ -22,6 +22,7 @@ odometry:
   deskew: true
   deskew_refine_deg: null
   start_frames: 4
+  start_map_frames: 0
   max_threads: 0
   stamp_gap_factor: 1.5
   min_horizontal_constraint: 0.02
@@ -103,6 +104,8 @@ verification:
   max_rmse: 0.3
   max_odometry_disagreement: 0.05
   odometry_slack: 2.0
+  heading_slack_deg: 15.0
+  heading_drift_deg_per_m: 0.02
   max_loop_offset: 10.0
   stability_shift: 1.5
   stability_yaw_deg: 10.0
@@ -116,6 +119,8 @@ graph:
   robust_kernel: cauchy
   robust_k: 15.0
   batch_optimizer: lm
+  prune_residual_m: 1.0
+  prune_residual_deg: 3.0
 quality:
   pair_radius: 6.0
   min_separation: 30.0
