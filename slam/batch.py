@@ -49,6 +49,7 @@ class SessionMap:
         return MapPart(
             self.log, self.graph, np.stack([kf.fingerprint for kf in self.keyframes]), self.keyframes.__getitem__,
             lambda i: (self.keyframes[i].submap, self.keyframes[i].normals), sessions,
+            np.array([kf.deskew_error_deg for kf in self.keyframes]),
         )  # fmt: skip
 
 

@@ -186,6 +186,13 @@ class VerificationConfig(Section):
     )
     heading_drift_deg_per_m: float = Field(0.02, description="... plus this per metre travelled between its keyframes")
     max_loop_offset: float = Field(10.0, description="registered offset between the two keyframes, at most (m)")
+    max_deskew_error_deg: float | None = Field(
+        3.5,
+        gt=0.0,
+        description="a candidate whose query or match submap holds a scan deskewed with a rotation this far (deg) "
+        "from the one registration found (a sharp turn's onset bends such submaps) is rejected before ICP "
+        "(None: no such gate)",
+    )
     stability_shift: float = Field(
         1.5, description="ICP is restarted from the result shifted this far in 4 directions (m)"
     )

@@ -134,7 +134,12 @@ class LoopCloser:
         closures = []
         for candidate, match, predicted, travelled in job.candidates:
             closure = self.verifier.verify(
-                candidate, partial(prepared_submap, job.query), partial(prepared_submap, match), predicted, travelled
+                candidate,
+                partial(prepared_submap, job.query),
+                partial(prepared_submap, match),
+                predicted,
+                travelled,
+                max(job.query.deskew_error_deg, match.deskew_error_deg),
             )
             closures.append(closure)
             if closure.accepted:

@@ -10,7 +10,8 @@ Layout (``MAP_FORMAT_VERSION`` 3), every file listed with its sha256 in ``manife
 - ``graph.g2o``       the optimized pose graph (keyframe nodes, odometry and loop edges; one odometry chain per
                       session, sessions tied by loops)
 - ``keyframes.npz``   ids (K,), poses (K,4,4) optimized world_T_lidar, stamps (K,), frames (K,) input frame indices
-                      (of the keyframe's own session), sessions (K,) the session of each keyframe (version 3)
+                      (of the keyframe's own session), sessions (K,) the session of each keyframe (version 3),
+                      deskew_errors (K,) each submap's ``Keyframe.deskew_error_deg`` (maps without it: 0)
 - ``fingerprints.npy``  (K, d) float32, row i belongs to keyframe i
 - ``submaps/points.npy`` (M, 3) float32, every keyframe's local cloud in its own frame, concatenated;
   ``submaps/offsets.npy`` (K+1,) int64: keyframe i owns rows offsets[i]:offsets[i+1];
@@ -94,6 +95,7 @@ class PriorMap:
     fingerprint_method: str
     weights_sha256: str | None
     keyframe_sessions: np.ndarray | None = None  # (K,) int64 session of each keyframe (None: all session 0)
+    keyframe_deskew_errors: np.ndarray | None = None  # (K,) deg, ``Keyframe.deskew_error_deg`` (None: all 0)
     _submap_points: np.ndarray = field(repr=False, default=None)  # memory-mapped (S, 3) float32
     _submap_offsets: np.ndarray = field(repr=False, default=None)
     _submap_normals: np.ndarray | None = field(repr=False, default=None)  # memory-mapped (S, 3) float16
@@ -101,6 +103,8 @@ class PriorMap:
     def __post_init__(self):
         if self.keyframe_sessions is None:
             self.keyframe_sessions = np.zeros(len(self.keyframe_ids), dtype=np.int64)
+        if self.keyframe_deskew_errors is None:
+            self.keyframe_deskew_errors = np.zeros(len(self.keyframe_ids))
 
     def __len__(self) -> int:
         return len(self.keyframe_ids)
@@ -142,6 +146,7 @@ class PriorMap:
         return Keyframe(
             i, int(self.keyframe_frames[i]), float(self.keyframe_stamps[i]), self.keyframe_poses[i].copy(),
             np.asarray(self.fingerprints[i]), self.submap(i), None if normals is None else normals.astype(np.float16),
+            float(self.keyframe_deskew_errors[i]),
         )  # fmt: skip
 
     def submap(self, i: int) -> np.ndarray:
@@ -343,6 +348,7 @@ def save_prior_map(
             stamps=np.array([kf.stamp for kf in keyframes], dtype=np.float64),
             frames=frames,
             sessions=keyframe_sessions,
+            deskew_errors=np.array([kf.deskew_error_deg for kf in keyframes], dtype=np.float64),
         )
         np.save(tmp / "fingerprints.npy", np.stack([kf.fingerprint for kf in keyframes]).astype(np.float32))
         (tmp / "submaps").mkdir()
@@ -486,6 +492,7 @@ def load_prior_map(path: Path | str, expected_weights_sha256: str | None = None,
             fingerprint_method=fingerprint["method"],
             weights_sha256=weights,
             keyframe_sessions=keyframes["sessions"] if "sessions" in keyframes.files else None,
+            keyframe_deskew_errors=keyframes["deskew_errors"] if "deskew_errors" in keyframes.files else None,
             _submap_points=np.load(path / "submaps" / "points.npy", mmap_mode="r"),
             _submap_offsets=np.load(path / "submaps" / "offsets.npy"),
             _submap_normals=np.load(normals, mmap_mode="r")

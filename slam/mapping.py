@@ -206,21 +206,24 @@ class Mapper:
                 scan = self.odometry.last_scan_downsampled
             else:
                 scan = first_point_per_voxel(self.odometry.last_scan, voxel)
-            self.selector.add_scan(pose, scan)
-            for number, submap in self.selector.completed:
+            self.selector.add_scan(pose, scan, self.odometry.deskew_error_deg)
+            for number, submap, deskew_error in self.selector.completed:
                 keyframe = self.keyframes[number]
                 keyframe.submap, keyframe.normals = submap, self.verifier.normals(submap).astype(np.float16)
+                keyframe.deskew_error_deg = deskew_error
         return pose, scan
 
     def _new_keyframe(self, index: int, frame: Frame, pose: np.ndarray) -> Keyframe:
         with self.timed("submaps"):
-            submap = self.selector.take_keyframe(pose)
+            submap, deskew_error = self.selector.take_keyframe(pose)
             # Once per keyframe, into the map: verification and relocalization tracking would otherwise each
             # estimate them again (~30 ms of CPU per submap), tracking on nearly every frame.
             normals = self.verifier.normals(submap).astype(np.float16)  # as the map stores them: half the memory
         with self.timed("fingerprints"):
             fingerprint = np.asarray(self.fingerprinter(frame), dtype=np.float32)
-        keyframe = Keyframe(len(self.keyframes), index, frame.stamp, pose.copy(), fingerprint, submap, normals)
+        keyframe = Keyframe(
+            len(self.keyframes), index, frame.stamp, pose.copy(), fingerprint, submap, normals, deskew_error
+        )
         self.keyframes.append(keyframe)
         self.keyframe_travel.append(self.travelled)
         with self.timed("graph"):

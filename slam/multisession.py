@@ -168,8 +168,11 @@ class SessionLinker:
         verifier: LoopVerifier,
         config: LoopConfig,
         suggested_threshold: float | None = None,
+        deskew_errors: np.ndarray | None = None,
     ):
+        """``deskew_errors``: each map keyframe's ``Keyframe.deskew_error_deg`` (None: all 0)."""
         self.poses = poses
+        self.deskew_errors = np.zeros(len(poses)) if deskew_errors is None else np.asarray(deskew_errors)
         self.travel = chain_travel(poses, sessions)
         self.index = FingerprintIndex(fingerprints, config.index_backend)
         self.threshold = candidate_threshold(config, suggested_threshold)
@@ -214,7 +217,12 @@ class SessionLinker:
                 predicted = inv(self.poses[match]) @ self.placement @ chain_pose
                 path = abs(travelled - self._anchor[0]) + abs(self.travel[match] - self.travel[self._anchor[1]])
             closure = self.verifier.verify(
-                candidate, prepared_query, lambda match=match: self._map_submap(match), predicted, path
+                candidate,
+                prepared_query,
+                lambda match=match: self._map_submap(match),
+                predicted,
+                path,
+                max(keyframe.deskew_error_deg, float(self.deskew_errors[match])),
             )
             closure.extra["inter_session"] = True
             closures.append(closure)
@@ -294,7 +302,7 @@ class ExtendingMapper(Mapper):
         self.prior_graph = read_map_graph(prior)
         self.linker = SessionLinker(
             self.prior_graph.poses, self.prior_graph.sessions, prior.fingerprints, submap_source(prior),
-            self.verifier, config.loops, fingerprinter.suggested_threshold,
+            self.verifier, config.loops, fingerprinter.suggested_threshold, prior.keyframe_deskew_errors,
         )  # fmt: skip
         self.joined: JoinedMap | None = None
 
@@ -351,13 +359,14 @@ class MapPart:
     submap: SubmapSource
     sessions: Callable[[np.ndarray], list[Session]]  # its sessions with every frame moved as its keyframes moved to
     # the given (K,4,4) poses
+    deskew_errors: np.ndarray  # (K,) each keyframe's ``Keyframe.deskew_error_deg``
 
 
 def stored_part(prior: PriorMap) -> MapPart:
     """A saved map as a part to join."""
     return MapPart(
         str(prior.path), read_map_graph(prior), prior.fingerprints, prior.keyframe, submap_source(prior),
-        lambda poses: reanchored_sessions(prior, poses),
+        lambda poses: reanchored_sessions(prior, poses), prior.keyframe_deskew_errors,
     )  # fmt: skip
 
 
@@ -372,6 +381,7 @@ def join_maps(parts: Sequence[MapPart], config: PipelineConfig, suggested_thresh
         linker = SessionLinker(
             joint.poses, joint.sessions, np.concatenate([p.fingerprints for p in earlier]),
             _joined_submaps(earlier, offsets), verifier, config.loops, suggested_threshold,
+            np.concatenate([p.deskew_errors for p in earlier]),
         )  # fmt: skip
         travel = chain_travel(part.graph.poses, part.graph.sessions)
         for i in range(len(part.graph)):

@@ -55,7 +55,7 @@ from scipy.spatial.transform import Rotation
 
 from slam.config import DataConfig, OdometryConfig
 from slam.odometry_health import ScanContinuity
-from slam.types import Frame, inv, transform_points
+from slam.types import Frame, inv, pose_error, transform_points
 
 logger = logging.getLogger("slam.odometry")
 
@@ -273,6 +273,9 @@ class Odometry:
         self._good_motion: tuple[np.ndarray, float] | None = None  # the last well-fitting frame's motion, seconds
         self._refine_deskew = False  # the last registration turned far from its guess: deskew the next with its own
         self.refined_deskews = 0  # frames deskewed with their own motion
+        # The last frame's rotation (deg) between the motion its scan was deskewed with and the motion registration
+        # found (0 where a scan is not deskewed): what the deskew got wrong, large at the onset of a sharp turn.
+        self.deskew_error_deg = 0.0
         self.rescue: Rescue | None = None
         self.rescues: list[Rescue] = []
 
@@ -287,6 +290,7 @@ class Odometry:
     def register_frame(self, frame: Frame) -> np.ndarray:
         points, stamp_T_reference = frame.points, np.eye(4)
         elapsed = self._seconds(self._stamps[-1], float(frame.stamp)) if self._stamps else self.data_config.frame_period
+        deskew_motion = None  # the motion since the last frame that the scan was deskewed with
         if self.odometry_config.deskew and frame.times is not None and len(frame.times):
             velocity, seconds = self._icp.last_delta, self._frame_interval()  # identity for the first two frames
             reference = 0.5 * float(frame.times.min() + frame.times.max())  # mid-sweep (see the module docstring)
@@ -298,10 +302,13 @@ class Odometry:
                 self._registration.start = self._icp.last_pose @ motion  # where that registration ended
                 self.refined_deskews += 1
             stamp_T_reference = scaled_motion(velocity, reference / seconds)
+            deskew_motion = scaled_motion(velocity, elapsed / seconds)
         guess = self._icp.last_pose @ self._icp.last_delta
         self._registration.guesses = self._rescue_guesses(elapsed)
         self._scan, _ = self._icp.register_frame(points, np.array([]))
         self._registered(float(frame.stamp), elapsed)
+        registered = self._icp.last_delta  # the motion since the last frame
+        self.deskew_error_deg = 0.0 if deskew_motion is None else np.degrees(pose_error(deskew_motion, registered)[1])
         limit = self.odometry_config.deskew_refine_deg
         turned = Rotation.from_matrix((inv(guess) @ self._icp.last_pose)[:3, :3]).magnitude()
         self._refine_deskew = limit is not None and len(self._stamps) >= 1 and np.degrees(turned) > limit

@@ -63,6 +63,7 @@ class Keyframe:
     fingerprint: np.ndarray
     submap: np.ndarray  # (M, 3) float64 in the keyframe's own frame
     normals: np.ndarray | None = None  # (M, 3) unit normals of the submap's points, float16 (None: not estimated)
+    deskew_error_deg: float = 0.0  # the largest deskew error of the submap's scans (``Odometry.deskew_error_deg``)
 
 
 @dataclass

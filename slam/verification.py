@@ -10,6 +10,11 @@ LocNet fingerprints are rotation invariant, so a candidate says nothing about th
    both submaps voxelized at ``coarse_radius`` / 2 with correspondences up to ``coarse_radius``, then every
    point up to ``max_correspondence``, and keeps the best fitness;
 3. accepts only when every gate passes (the first that fails is the ``reason``):
+   - neither submap holds a scan whose deskew missed the registered rotation by more than
+     ``max_deskew_error_deg`` (checked before any ICP). At the onset of a sharp turn the constant-velocity
+     deskew is wrong and the submap comes out bent. On the training family at 5 Hz (97 accepted loops on seven
+     drives) the three loops more than 0.5 m / 2 deg off the truth all had a submap 4.0-4.5 deg off; below
+     3.5 deg every loop was within 0.36 m / 1.9 deg;
    - the registration moved the query by at most ``max_loop_offset`` (farther lies outside what a
      search started at zero offset can find reliably; candidates that odometry already places farther
      apart than this plus the drift allowance below are rejected before any ICP);
@@ -204,17 +209,26 @@ class LoopVerifier:
         match_submap: np.ndarray | PreparedSubmap | Callable[[], PreparedSubmap],
         odometry_match_T_query: np.ndarray,
         travelled: float,
+        deskew_error_deg: float = 0.0,
     ) -> LoopClosure:
         """Register the submaps and apply the gates; ``travelled``: odometry distance from match to query (m; inf
-        where no odometry connects them: the odometry gates cannot apply, every other gate does).
+        where no odometry connects them: the odometry gates cannot apply, every other gate does);
+        ``deskew_error_deg``: the larger of the two submaps' ``Keyframe.deskew_error_deg``.
 
         A submap may come as points, prepared (``prepare``), or a callable giving it prepared: called only
         when the cheap odometry gate lets the candidate through to ICP."""
         c = self.config
         allowed = self.allowed_correction(travelled)
         predicted_offset = float(np.linalg.norm(odometry_match_T_query[:3, 3]))
-        if predicted_offset > allowed + c.max_loop_offset:
-            # No registration within max_loop_offset could pass the odometry gate: skip the ICP.
+        early = None  # a verdict that needs no ICP
+        if c.max_deskew_error_deg is not None and deskew_error_deg > c.max_deskew_error_deg:
+            early = (
+                f"a submap bent by a sharp turn: deskew {deskew_error_deg:.1f} deg off (> {c.max_deskew_error_deg:g})"
+            )
+        elif predicted_offset > allowed + c.max_loop_offset:
+            # No registration within max_loop_offset could pass the odometry gate.
+            early = f"odometry puts the places {predicted_offset:.0f} m apart (> {allowed + c.max_loop_offset:.0f} m)"
+        if early is not None:
             return LoopClosure(
                 candidate.query,
                 candidate.match,
@@ -223,8 +237,8 @@ class LoopVerifier:
                 0.0,
                 np.inf,
                 False,
-                f"odometry puts the places {predicted_offset:.0f} m apart (> {allowed + c.max_loop_offset:.0f} m)",
-                {"travelled": travelled},
+                early,
+                {"travelled": travelled, "deskew_error_deg": deskew_error_deg},
             )
         query_submap, match_submap = (s() if callable(s) else self._prepared(s) for s in (query_submap, match_submap))
         match_T_query, fitness, rmse, yaw = self.register(query_submap, match_submap)
@@ -264,5 +278,6 @@ class LoopVerifier:
                 "travelled": travelled,
                 "instability_m": spread[0],
                 "instability_deg": spread[1],
+                "deskew_error_deg": deskew_error_deg,
             },
         )

@@ -22,7 +22,7 @@ class ScriptedVerifier:
     def prepare(self, points, normals):
         return points
 
-    def verify(self, candidate, query, match, predicted, travelled):
+    def verify(self, candidate, query, match, predicted, travelled, deskew_error_deg=0.0):
         self.threads.add(threading.current_thread().name)
         query(), match()
         time.sleep(self.seconds)

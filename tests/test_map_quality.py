@@ -33,7 +33,7 @@ def block_keyframes(tmp_path_factory):
         points = deskew_scan(frame.points, frame.times, motion, drive.stamps[i + 1] - drive.stamps[i])
         selector.add_scan(poses[i], first_point_per_voxel(points, config.keyframes.submap_voxel))
         if selector.is_keyframe(poses[i]):
-            submaps.append(selector.take_keyframe(poses[i]))
+            submaps.append(selector.take_keyframe(poses[i])[0])
             normals.append(verifier.normals(submaps[-1]).astype(np.float16))
             keyframe_poses.append(poses[i])
             frames.append(i)

@@ -213,6 +213,7 @@ class InlineVerificationMapper(Mapper):
                         self.verifier.prepare(match.submap, match.normals),
                         inv(self.graph.pose(match.id)) @ self.graph.pose(keyframe.id),
                         self.travelled - self.keyframe_travel[match.id],
+                        max(keyframe.deskew_error_deg, match.deskew_error_deg),
                     )
                     closures.append(closure)
                     if closure.accepted:

@@ -25,8 +25,9 @@ def town_corner(tmp_path_factory) -> Path:
     return simulate_drive("town", "vlp16", 0, out, FrameRange(FIRST, 290), seed=0, progress=False)
 
 
-def run_odometry(log, rescue: bool, **overrides) -> tuple[Odometry, np.ndarray, list[int]]:
-    """The odometry, its poses, and how many times each frame went through KISS-ICP's registration."""
+def run_odometry(log, rescue: bool, **overrides) -> tuple[Odometry, np.ndarray, list[int], np.ndarray]:
+    """The odometry, its poses, how many times each frame went through KISS-ICP's registration, and each frame's
+    deskew error (deg)."""
     config = load_config(overrides={"odometry.rescue": rescue} | {f"odometry.{k}": v for k, v in overrides.items()})
     odometry = Odometry(config.odometry, config.data)
     registration = odometry._registration.registration  # KISS-ICP's own
@@ -37,11 +38,12 @@ def run_odometry(log, rescue: bool, **overrides) -> tuple[Odometry, np.ndarray, 
         return align(*args, **kwargs)
 
     registration.align_points_to_map = counted
-    poses = []
+    poses, deskew_errors = [], []
     for i in range(len(log)):
         calls.append(0)
         poses.append(odometry.register_frame(log[i]))
-    return odometry, np.stack(poses), calls
+        deskew_errors.append(odometry.deskew_error_deg)
+    return odometry, np.stack(poses), calls, np.array(deskew_errors)
 
 
 def test_a_fast_turn_at_a_low_rate_is_rescued(town_corner):
@@ -53,7 +55,7 @@ def test_a_fast_turn_at_a_low_rate_is_rescued(town_corner):
     truth = inv(log.gt_poses[before]) @ log.gt_poses[after]
     errors = {}
     for rescue in (False, True):
-        odometry, poses, _ = run_odometry(log, rescue)
+        odometry, poses, _, _ = run_odometry(log, rescue)
         error_m, error_rad = pose_error(truth, inv(poses[before]) @ poses[after])
         errors[rescue] = (error_m, np.degrees(error_rad), odometry.rescues)
     assert errors[False][1] > 10.0 and not errors[False][2], errors  # lost: KISS-ICP alone
@@ -67,9 +69,9 @@ def test_a_fast_turn_at_a_low_rate_is_rescued(town_corner):
 def test_good_frames_are_registered_once_and_as_without_the_rescue(town_corner):
     log = open_drive_log(town_corner, load_config().data)  # 10 Hz, the corner included: every frame is good
     # (the corner's frames get their deskew refined, one registration more each: not what this test counts)
-    odometry, poses, calls = run_odometry(log, rescue=True)
+    odometry, poses, calls, _ = run_odometry(log, rescue=True)
     assert calls == [1] * len(log) and odometry.rescues == []
-    _, unchecked, _ = run_odometry(log, rescue=False)
+    _, unchecked, _, _ = run_odometry(log, rescue=False)
     np.testing.assert_allclose(poses, unchecked, atol=1e-9)  # KISS-ICP's threaded sums differ in the last bits
 
 
@@ -92,7 +94,7 @@ def test_an_open_scene_is_not_rescued_into_standing_still(tmp_path, shared_file)
     # ended 50 m off). Judged against KISS-ICP's local map, no trial wins.
     shared_file("kitti/poses/06.txt")
     log = open_drive_log(simulate_drive("kitti06", "hdl64", 0, tmp_path / "log", FrameRange(680, 720), progress=False))
-    odometry, poses, _ = run_odometry(log, rescue=True)
+    odometry, poses, _, _ = run_odometry(log, rescue=True)
     assert odometry.rescues == [], odometry.rescues
     assert absolute_trajectory_error(log.gt_poses, poses).rmse < 0.4
 
@@ -105,9 +107,9 @@ def test_a_5hz_corner_is_deskewed_with_its_own_motion(tmp_path):
         load_config().data,
     )
     truth = log.gt_poses
-    errors, refined = {}, {}
+    errors, refined, deskew_errors = {}, {}, {}
     for limit in (None, 1.0):  # off (the default) and on, as docs/benchmarks.md measures it
-        odometry, poses, calls = run_odometry(log, rescue=True, deskew_refine_deg=limit)
+        odometry, poses, calls, deskew_errors[limit] = run_odometry(log, rescue=True, deskew_refine_deg=limit)
         # from the 5th frame on: the drive starts in motion, and run_odometry starts from standing still
         steps = [pose_error(inv(truth[i - 1]) @ truth[i], inv(poses[i - 1]) @ poses[i]) for i in range(5, len(log))]
         errors[limit] = np.array([(m, np.degrees(r)) for m, r in steps])
@@ -117,3 +119,8 @@ def test_a_5hz_corner_is_deskewed_with_its_own_motion(tmp_path):
     assert plain[:, 0].max() > 0.3, plain.max(axis=0)  # the constant-velocity deskew misses in the corner
     assert refining[:, 0].max() < 0.7 * plain[:, 0].max(), (refining.max(axis=0), plain.max(axis=0))
     assert refining[:, 0].mean() < plain[:, 0].mean(), (refining.mean(axis=0), plain.mean(axis=0))
+    # The deskew error marks the corner's onset: past loop verification's limit at the frame whose step misses
+    # most, small on the straight before the corner; deskewed with their own motion, the frames there err less.
+    limit, worst = load_config().verification.max_deskew_error_deg, 5 + int(np.argmax(plain[:, 0]))
+    assert deskew_errors[None][worst] > limit and deskew_errors[None][:12].max() < 0.5, deskew_errors[None]
+    assert deskew_errors[1.0][worst] < deskew_errors[None][worst]

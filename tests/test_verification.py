@@ -76,3 +76,17 @@ def test_rejects_a_look_alike_the_other_way_round(verifier, submap):
     closure = verifier.verify(LoopCandidate(1, 0, 0.1), match, match, se2_to_se3(0, 0, np.pi), travelled=300.0)
     assert not closure.accepted and "heading" in closure.reason, closure.reason
     assert closure.fitness > 0.95  # every other gate would have passed
+
+
+def test_rejects_a_submap_bent_by_a_sharp_turn_before_any_icp(verifier, submap):
+    match = submap(0)
+    limit = VerificationConfig().max_deskew_error_deg
+    # A perfect match, but one of the submaps holds a scan deskewed 1 deg beyond the limit off the rotation
+    # registration found: rejected before ICP (no fitness), at the limit accepted.
+    closure = verifier.verify(LoopCandidate(1, 0, 0.1), match, match, np.eye(4), 50.0, deskew_error_deg=limit + 1)
+    assert not closure.accepted and "sharp turn" in closure.reason, closure.reason
+    assert closure.fitness == 0.0 and closure.extra["deskew_error_deg"] == limit + 1
+    closure = verifier.verify(LoopCandidate(1, 0, 0.1), match, match, np.eye(4), 50.0, deskew_error_deg=limit)
+    assert closure.accepted, closure.reason
+    off = LoopVerifier(VerificationConfig(max_deskew_error_deg=None))
+    assert off.verify(LoopCandidate(1, 0, 0.1), match, match, np.eye(4), 50.0, deskew_error_deg=90.0).accepted
