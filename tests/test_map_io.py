@@ -31,7 +31,14 @@ def make_map_inputs(seed: int = 0, keyframes: int = 6, frames_per_keyframe: int 
         normals /= np.linalg.norm(normals, axis=1, keepdims=True)
         kfs.append(
             Keyframe(
-                i, i * frames_per_keyframe, 0.1 * i * frames_per_keyframe, pose, rng.normal(size=8), submap, normals
+                i,
+                i * frames_per_keyframe,
+                0.1 * i * frames_per_keyframe,
+                pose,
+                rng.normal(size=8),
+                submap,
+                normals,
+                deskew_error_deg=0.5 * i,
             )
         )
     graph.add_loop(keyframes - 1, 0, se2_to_se3(10.0, 0.5, 0.25))
@@ -73,6 +80,7 @@ def test_round_trip_writes_every_file(tmp_path):
     for i, kf in enumerate(kfs):
         np.testing.assert_allclose(prior.submap(i), kf.submap, atol=1e-5)  # stored as float32
         np.testing.assert_allclose(prior.submap_normals(i), kf.normals, atol=2e-3)  # float16
+        assert prior.keyframe(i).deskew_error_deg == kf.deskew_error_deg  # loop verification's turn gate needs it
     assert prior.map_cloud.shape[1] == 3 and 0 < len(prior.map_cloud) <= sum(len(kf.submap) for kf in kfs)
     assert [(lp["query_frame"], lp["match_frame"]) for lp in prior.loops] == [(15, 0)]
     assert prior.loops[0]["fitness"] == pytest.approx(0.81)
@@ -183,3 +191,18 @@ def test_map_cloud_is_voxelized_and_covers_every_submap():
     assert one_wall <= len(cloud) <= 2 * 2 * one_wall
     assert np.all(cKDTree(cloud).query(transform_points(poses[-1], wall))[0] < 0.5)
     assert np.all(cKDTree(cloud).query(wall)[0] < 0.5)
+
+
+def test_a_map_without_submap_deskew_errors_loads_them_as_zero(tmp_path):
+    """Maps written before keyframes kept their submap's deskew error load with none (0 deg): loop verification's
+    turn gate then passes their keyframes, as it did when they were built."""
+    path = save_prior_map(tmp_path / "map", **make_map_inputs())
+    stored = dict(np.load(path / "keyframes.npz"))
+    assert stored["deskew_errors"].tolist() == [0.5 * i for i in range(6)]
+    del stored["deskew_errors"]
+    np.savez(path / "keyframes.npz", **stored)
+    manifest = json.loads((path / "manifest.json").read_text())
+    manifest["files"]["keyframes.npz"] = map_io._sha256(path / "keyframes.npz")
+    (path / "manifest.json").write_text(json.dumps(manifest))
+    prior = load_prior_map(path)
+    assert prior.keyframe_deskew_errors.tolist() == [0.0] * 6 and prior.keyframe(3).deskew_error_deg == 0.0
