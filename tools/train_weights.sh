@@ -4,10 +4,13 @@
 # (procedural worlds 31-38, never the evaluation routes or the held-out family; HDL-64, VLP-16 and OS1-128, later
 # sessions with changes and lateral offsets), one augmented copy of every scan (train.augment) and hard negatives.
 # VLP-16 scans fill rings 0-15 of the 64-row image, so the same network serves every sensor.
-# Usage: tools/train_weights.sh [WORK_DIR]   (default /tmp/locnet_train; ~2 MB per simulated scan)
+# Usage: tools/train_weights.sh [WORK_DIR]   (default /tmp/locnet_dr; ~2 MB per simulated scan, 12 GB in all)
+# The augmented copies draw their noise from a generator seeded by each log's absolute path
+# (slam.representation_cache): the default folder is the one the shipped weights were trained in, and reproduces
+# them bit for bit; another folder gives other augmented copies and slightly other weights.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-WORK="${1:-/tmp/locnet_train}"
+WORK="${1:-/tmp/locnet_dr}"
 SLAM="${SLAM:-.venv/bin/locnet-slam}"
 mkdir -p "$WORK"
 DATA=()
