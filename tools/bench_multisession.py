@@ -8,7 +8,9 @@ benchmark) and of the same session in each extended map, there both aligned on i
 alignment of every session's poses to their truths together (a session placed wrongly in the map cannot hide
 behind an alignment of its own). Then the share of session 1's frames within 0.5 m of the truth (under that joint
 alignment), and the accepted loops of each extended map, within and between sessions, with the false ones
-(ground-truth relative-pose error over 0.5 m or 2 deg). Relocalization: ``RelocalizationPipeline`` (what
+(ground-truth relative-pose error over 0.5 m or 2 deg), and how alike the sessions' errors are (their correlation
+and the stretch where they err most: an error every drive shares is one a joint graph cannot average away).
+Relocalization: ``RelocalizationPipeline`` (what
 ``locnet-slam relocalize`` runs) from each start, success within 20 m and the median distance to convergence as
 in tools/bench_reloc.py; each map's runs go in a fresh process, whose peak RSS (map loading included) is reported.
 
@@ -77,9 +79,42 @@ def map_log(log, config, fingerprinter, out: Path, reuse: bool, prior: Path | No
     return f"{out.name}: {time.perf_counter() - started:.0f} s, peak RSS {rss:.0f} MiB ({load_average()})"
 
 
-def session_figures(path: Path, single: list[float]) -> tuple[list[str], np.ndarray, dict]:
+def error_vectors(truth: np.ndarray, estimate: np.ndarray) -> np.ndarray:
+    """(N, 3) position errors after the SE(3) alignment of ``estimate`` to ``truth``, in the true sensor's axes
+    (forward, left, up)."""
+    aligned = align_se3(truth, estimate) @ estimate
+    return np.einsum("nji,nj->ni", truth[:, :3, :3], aligned[:, :3, 3] - truth[:, :3, 3])
+
+
+def shared_error_lines(alone: list[np.ndarray], joined: list[np.ndarray], stretch: int = 100) -> list[str]:
+    """How alike the sessions' errors are: the correlation of their single-session maps' error vectors frame by
+    frame, and the mean error vector of each session in the stretch of frames where they err most, alone and in
+    the joint map. Errors the drives share (same streets, same sensor) are what a joint graph cannot average away."""
+    pairs = [(i, j) for i in range(len(alone)) for j in range(i + 1, len(alone))]
+    correlation = [
+        float(np.sum(alone[i] * alone[j]) / np.sqrt(np.sum(alone[i] ** 2) * np.sum(alone[j] ** 2))) for i, j in pairs
+    ]
+    frames = min(len(e) for e in alone + joined)
+    starts = range(0, frames - stretch + 1, stretch)
+    worst = max(starts, key=lambda s: sum(np.linalg.norm(e[s : s + stretch], axis=1).mean() for e in alone))
+
+    def means(errors: list[np.ndarray]) -> str:
+        return " / ".join(
+            "(" + ", ".join(f"{v:+.3f}" for v in e[worst : worst + stretch].mean(axis=0)) + ")" for e in errors
+        )
+
+    return [
+        "Correlation of the sessions' error vectors frame by frame, single-session maps: "
+        + ", ".join(f"s{i}-s{j} {c:.2f}" for (i, j), c in zip(pairs, correlation))
+        + f". Where they err most (frames {worst}:{worst + stretch}), mean error (forward, left, up; m), session by "
+        f"session: alone {means(alone)}; in the {len(joined)}-session map {means(joined)}.",
+    ]
+
+
+def session_figures(path: Path, single: list[float]) -> tuple[list[str], np.ndarray, dict, list[np.ndarray]]:
     """Table rows of each session's ATE in the map at ``path``, session 1's frame errors (one alignment for all),
-    and the accepted loops within and between sessions (true or not)."""
+    the accepted loops within and between sessions (true or not), and each session's error vectors (own
+    alignment)."""
     joined = load_prior_map(path)
     sessions = range(len(joined.sessions))
     origin = first_pose(joined)
@@ -98,7 +133,7 @@ def session_figures(path: Path, single: list[float]) -> tuple[list[str], np.ndar
             loops["between sessions" if between else "within sessions"].append(
                 is_true_loop(keyframe_truth, (loop.match, loop.query, loop.match_T_query))
             )
-    return rows, errors, loops
+    return rows, errors, loops, [error_vectors(t, e) for t, e in zip(truths, estimates)]
 
 
 def relocalize_in(map_path: Path, log_path: Path, starts: np.ndarray, count: int) -> tuple[list[dict], float, float]:
@@ -217,13 +252,14 @@ def main() -> None:
         runs.append(map_log(logs[k], config, fingerprinter, chain[-1], args.reuse_maps, chain[-2]))
     print("\n".join(runs), flush=True)
 
-    single = [
-        absolute_trajectory_error(inv(log.gt_poses[0]) @ log.gt_poses, load_prior_map(maps / f"s{k}").frame_poses).rmse
+    alone = [
+        (inv(log.gt_poses[0]) @ log.gt_poses, load_prior_map(maps / f"s{k}").frame_poses)
         for k, log in enumerate(logs[:SESSIONS])
     ]
+    single = [absolute_trajectory_error(truth, estimate).rmse for truth, estimate in alone]
     rows, loop_rows, within = [], [], []
     for path in chain[1:]:
-        session_rows, errors, loops = session_figures(path, single)
+        session_rows, errors, loops, joined_errors = session_figures(path, single)
         rows += session_rows
         within.append(f"{path.name}: {100 * np.mean(errors <= 0.5):.1f} % (max {errors.max():.2f} m)")
         loop_rows += [
@@ -257,6 +293,8 @@ def main() -> None:
         *rows,
         "",
         "Session 1 frames within 0.5 m of the truth (one alignment for all): " + "; ".join(within) + ".",
+        "",
+        *shared_error_lines([error_vectors(*pair) for pair in alone], joined_errors),
         "",
         "| map | accepted loops | count | false (> 0.5 m / 2 deg) |",
         "|---|---|---|---|",
