@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import shutil
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -12,6 +14,7 @@ from slam.config import DataConfig
 from slam.datasets import open_drive_log
 from slam.datasets.base import FrameRange
 from slam.sim import DriveSimulator, World, get_sensor, load_route, simulate_drive
+from slam.sim.simulate import BYTES_PER_POINT
 from slam.sim.world import SESSION_CLASSES, TILE, rectangle
 from slam.types import DataError
 
@@ -143,6 +146,21 @@ def test_failure_mid_run_leaves_no_output(tmp_path):
     with pytest.raises(RuntimeError):
         simulate_drive("town", "vlp16", 0, tmp_path / "out", FrameRange(0, 3), progress=False, on_scan=explode)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_log_too_large_for_its_disk_is_refused_before_anything_is_written(tmp_path, monkeypatch):
+    def disk_with(free_bytes):
+        return lambda path: SimpleNamespace(total=10**12, used=10**12 - free_bytes, free=free_bytes)
+
+    out = tmp_path / "logs" / "town_s0"  # its folder does not exist yet: the disk of the nearest one counts
+    scan_bound = 64 * 2083 * BYTES_PER_POINT  # an HDL-64 scan with every ray returning
+    monkeypatch.setattr(shutil, "disk_usage", disk_with(10 * scan_bound - 1))
+    with pytest.raises(DataError, match=r"10 scans of the hdl64 need up to 0\.0 GB, and its disk has 0\.0 GB free"):
+        simulate_drive("town", "hdl64", 0, out, FrameRange(0, 10), progress=False)
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.setattr(shutil, "disk_usage", disk_with(2 * scan_bound))
+    simulate_drive("town", "hdl64", 0, out, FrameRange(0, 2), progress=False)
+    assert len(list((out / "sequences" / "00" / "velodyne").iterdir())) == 2
 
 
 def test_kitti_route_is_the_lidar_trajectory(shared_file):

@@ -23,6 +23,7 @@ and the default, or ``"heldout"``, for evaluation only (never train or tune on i
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from pathlib import Path
 
@@ -177,6 +178,24 @@ def _pose_lines(poses: np.ndarray) -> str:
     return "".join(" ".join(f"{v:.9e}" for v in p[:3, :4].ravel()) + "\n" for p in poses)
 
 
+# What a returned point costs on disk: x, y, z, intensity (float32) in the .bin, ring (uint8) and time (float32) in
+# the fields .npz. Every ray returning gives the bound (HDL-64: 2.80 MB a scan; written logs take ~2.67 MB).
+BYTES_PER_POINT = 16 + 1 + 4
+
+
+def check_disk_space(out: Path, scans: int, profile: SensorProfile) -> None:
+    """Raise DataError, before anything is written, when ``scans`` scans of ``profile`` may not fit on the disk that
+    will hold ``out``: a full disk would otherwise stop the simulation hours in, with nothing to show."""
+    needed = scans * profile.rings * profile.azimuth_steps * BYTES_PER_POINT
+    existing = next(parent for parent in [out, *out.absolute().parents] if parent.exists())
+    free = shutil.disk_usage(existing).free
+    if needed > free:
+        raise DataError(
+            f"{out}: {scans} scans of the {profile.name} need up to {needed / 1e9:.1f} GB, and its disk has "
+            f"{free / 1e9:.1f} GB free (simulate fewer frames, e.g. --frames ::4, or write elsewhere)"
+        )
+
+
 def simulate_drive(
     route: str,
     sensor: str,
@@ -213,6 +232,7 @@ def simulate_drive(
         indices = (frames or FrameRange()).indices(len(loaded))
     except ValueError as exc:
         raise ValueError(f"route {route} ({len(loaded)} poses): {exc}") from None
+    check_disk_space(out, len(indices), profile)
     simulator = DriveSimulator(loaded.poses, profile, session, seed, loaded.stamps, lateral_offset, repeat, world)
     Tr = kitti_tr()
     with atomic_folder(out) as tmp:
