@@ -86,7 +86,7 @@ def error_vectors(truth: np.ndarray, estimate: np.ndarray) -> np.ndarray:
     return np.einsum("nji,nj->ni", truth[:, :3, :3], aligned[:, :3, 3] - truth[:, :3, 3])
 
 
-def shared_error_lines(alone: list[np.ndarray], joined: list[np.ndarray], stretch: int = 100) -> list[str]:
+def shared_error_line(alone: list[np.ndarray], joined: list[np.ndarray], stretch: int = 100) -> str:
     """How alike the sessions' errors are: the correlation of their single-session maps' error vectors frame by
     frame, and the mean error vector of each session in the stretch of frames where they err most, alone and in
     the joint map. Errors the drives share (same streets, same sensor) are what a joint graph cannot average away."""
@@ -103,12 +103,12 @@ def shared_error_lines(alone: list[np.ndarray], joined: list[np.ndarray], stretc
             "(" + ", ".join(f"{v:+.3f}" for v in e[worst : worst + stretch].mean(axis=0)) + ")" for e in errors
         )
 
-    return [
+    return (
         "Correlation of the sessions' error vectors frame by frame, single-session maps: "
         + ", ".join(f"s{i}-s{j} {c:.2f}" for (i, j), c in zip(pairs, correlation))
         + f". Where they err most (frames {worst}:{worst + stretch}), mean error (forward, left, up; m), session by "
-        f"session: alone {means(alone)}; in the {len(joined)}-session map {means(joined)}.",
-    ]
+        f"session: alone {means(alone)}; in the {len(joined)}-session map {means(joined)}."
+    )
 
 
 def session_figures(path: Path, single: list[float]) -> tuple[list[str], np.ndarray, dict, list[np.ndarray]]:
@@ -257,9 +257,10 @@ def main() -> None:
         for k, log in enumerate(logs[:SESSIONS])
     ]
     single = [absolute_trajectory_error(truth, estimate).rmse for truth, estimate in alone]
-    rows, loop_rows, within = [], [], []
+    rows, loop_rows, within, joined_errors = [], [], [], []
     for path in chain[1:]:
-        session_rows, errors, loops, joined_errors = session_figures(path, single)
+        session_rows, errors, loops, session_errors = session_figures(path, single)
+        joined_errors.append(session_errors)
         rows += session_rows
         within.append(f"{path.name}: {100 * np.mean(errors <= 0.5):.1f} % (max {errors.max():.2f} m)")
         loop_rows += [
@@ -294,7 +295,7 @@ def main() -> None:
         "",
         "Session 1 frames within 0.5 m of the truth (one alignment for all): " + "; ".join(within) + ".",
         "",
-        *shared_error_lines([error_vectors(*pair) for pair in alone], joined_errors),
+        shared_error_line([error_vectors(*pair) for pair in alone], joined_errors[-1]),  # the map of every session
         "",
         "| map | accepted loops | count | false (> 0.5 m / 2 deg) |",
         "|---|---|---|---|",
