@@ -13,7 +13,6 @@ faiss is the ``faiss`` extra: pip install 'locnet-slam[faiss]'.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 BACKENDS = ("kdtree", "faiss", "hnsw", "auto")
 FAISS_HINT = "pip install 'locnet-slam[faiss]'"
@@ -71,6 +70,8 @@ class FingerprintIndex:
         self.backend = backend
         d = self.fingerprints.shape[1]
         if backend == "kdtree":
+            from scipy.spatial import cKDTree  # here: the config imports this module, and so every command
+
             self._tree = cKDTree(self.fingerprints)
         elif backend == "faiss":
             self._faiss = _faiss(backend).IndexFlatL2(d)  # exact search, like the kd-tree

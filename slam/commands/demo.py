@@ -17,7 +17,6 @@ from rich.table import Table
 
 from slam.commands.common import ProgressBar, SetOption, console, fail, make_config, run_guarded
 from slam.datasets.base import FrameRange
-from slam.sim.routes import load_route
 
 EPILOG = """
 Examples:
@@ -32,6 +31,7 @@ Examples:
 
 def _simulate(session: int, sensor: str, frames: FrameRange, seed: int, out: Path) -> Path:
     """Simulate part of one town session; reuse an existing log made with the same settings."""
+    from slam.sim.routes import load_route
     from slam.sim.simulate import simulate_drive
 
     stamp = {"route": "town", "sensor": sensor, "session": session, "seed": seed, "frames": str(frames)}
@@ -78,6 +78,7 @@ def command(
     from slam.map_io import load_prior_map
     from slam.mapping import MappingPipeline
     from slam.relocalization.pipeline import RelocalizationPipeline
+    from slam.sim.routes import load_route
     from slam.viz import make_visualizer
 
     started = time.perf_counter()

@@ -11,8 +11,6 @@ from rich.table import Table
 
 from slam.commands.common import console, run_guarded
 from slam.config import DataConfig
-from slam.datasets import open_drive_log
-from slam.metrics import trajectory_length
 from slam.types import DataError
 
 EPILOG = "Examples: locnet-slam info logs/k00s1 | locnet-slam info ../shared/data/kitti --sequence 00 | locnet-slam info drive.bag --topic /points"
@@ -21,6 +19,9 @@ SAMPLE_FRAMES = 50
 
 
 def describe(path: Path, config: DataConfig, format: str | None, sequence: str | None) -> Table:
+    from slam.datasets import open_drive_log  # the loaders' libraries (Open3D, SciPy), only when a log is read
+    from slam.metrics import trajectory_length
+
     drive_log = open_drive_log(path, config, format=format, sequence=sequence)
     n = len(drive_log)
     sample = np.unique(np.linspace(0, n - 1, min(n, SAMPLE_FRAMES)).round().astype(int))

@@ -22,8 +22,6 @@ from slam.commands.common import (
 )
 from slam.config import save_config
 from slam.datasets.base import FrameRange
-from slam.sim.routes import load_route
-from slam.sim.simulate import simulate_drive
 from slam.types import transform_points
 from slam.viz import make_visualizer
 
@@ -60,6 +58,9 @@ def command(
     sets: list[str] | None = SetOption,
 ) -> None:
     """Simulate LiDAR scans along a route in a procedural world (town or held-out family), written as KITTI."""
+    from slam.sim.routes import load_route  # the simulator's libraries (Open3D, SciPy) load with the command
+    from slam.sim.simulate import simulate_drive
+
     config = make_config(config_path, sets)
     for field, value in (("route", route), ("world", world), ("sensor", sensor), ("session", session), ("seed", seed)):
         if value is not None:

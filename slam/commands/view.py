@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import typer
@@ -11,9 +12,11 @@ from rich.progress import Progress
 from rich.table import Table
 
 from slam.commands.common import ConfigOption, ProgressBar, SetOption, console, fail, make_config, run_guarded
-from slam.map_io import MapError, PriorMap, _read_loops, load_prior_map
 from slam.types import transform_points
 from slam.viz import Visualizer, make_visualizer, parse_spec
+
+if TYPE_CHECKING:
+    from slam.map_io import PriorMap
 
 EPILOG = """
 Examples:
@@ -34,11 +37,15 @@ def default_spec(map_path: Path) -> str:
 
 
 def rejected_loops(prior: PriorMap) -> list[dict]:
+    from slam.map_io import _read_loops  # the map format's libraries (Open3D) load with the command
+
     path = prior.path / "loops_rejected.csv"
     return _read_loops(path) if path.is_file() else []
 
 
 def log_prior_map(viz: Visualizer, prior: PriorMap, rejected: list[dict], progress: Progress | None = None) -> dict:
+    from slam.map_io import MapError
+
     """The whole map at its first keyframe (cloud, trajectories, loops; a multi-session map's sessions each in its
     own colour), then each keyframe's pose and submap."""
     row_of = {int(kf_id): row for row, kf_id in enumerate(prior.keyframe_ids)}
@@ -82,6 +89,8 @@ def log_prior_map(viz: Visualizer, prior: PriorMap, rejected: list[dict], progre
 
 
 def view_map(map_path: Path, spec: str, config) -> dict:
+    from slam.map_io import load_prior_map
+
     prior = load_prior_map(map_path)
     with (
         make_visualizer(spec, app_id="locnet-slam-view", config=config.viz) as viz,
