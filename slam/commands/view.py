@@ -44,10 +44,10 @@ def rejected_loops(prior: PriorMap) -> list[dict]:
 
 
 def log_prior_map(viz: Visualizer, prior: PriorMap, rejected: list[dict], progress: Progress | None = None) -> dict:
-    from slam.map_io import MapError
-
     """The whole map at its first keyframe (cloud, trajectories, loops; a multi-session map's sessions each in its
     own colour), then each keyframe's pose and submap."""
+    from slam.map_io import MapError
+
     row_of = {int(kf_id): row for row, kf_id in enumerate(prior.keyframe_ids)}
     poses = prior.keyframe_poses
     viz.set_frame(int(prior.keyframe_frames[0]), float(prior.keyframe_stamps[0]))
