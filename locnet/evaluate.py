@@ -19,7 +19,7 @@ from locnet.inference import Fingerprinter, LocNetFingerprinter, LocNetPPFingerp
 from locnet.metrics import PRCurve, candidate_pairs, pair_curve
 
 HANDCRAFTED = {"fast-histogram": fast_histogram, "spin-image": spin_image, "esf": esf, "scan-context": sc.scan_context}
-LABELS = {"locnet": "LocNet", "locnet++": "LocNet++", "locnet++sc": "LocNet++ + SC spectrum", "fast-histogram": "Fast Histogram", "scan-context": "Scan Context",
+LABELS = {"locnet": "LocNet", "locnet++": "LocNet++", "locnet++sc": "LocNet++ + SC spectrum", "locnet++rerank": "LocNet++ re-ranked by SC", "fast-histogram": "Fast Histogram", "scan-context": "Scan Context",
           "spin-image": "Spin Image", "esf": "ESF"}  # fmt: skip
 
 

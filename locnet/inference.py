@@ -2,7 +2,8 @@
 
 ``load_fingerprinter("locnet")`` wraps the trained branch G_W (default: the weights shipped with the package),
 ``load_fingerprinter("locnet++")`` LocNet++ (ring histograms plus the Scan Context grid, ``locnet.model.LocNetPP``),
-``load_fingerprinter("locnet++sc")`` LocNet++ with the grid's azimuth spectrum appended;
+``load_fingerprinter("locnet++sc")`` LocNet++ with the grid's azimuth spectrum appended,
+``load_fingerprinter("locnet++rerank")`` LocNet++ with the grid itself, re-ranked by Scan Context's column shift;
 the handcrafted methods (fast-histogram, scan-context, spin-image, esf) share the same interface.
 """
 
@@ -24,23 +25,26 @@ from locnet.baselines.spin_image import spin_image
 from locnet.checkpoint import file_sha256, load_checkpoint
 from locnet.config import RepresentationConfig
 from locnet.errors import InputError
+from locnet.index import Rerank
 from locnet.metrics import euclidean_pair_distances
 from locnet.representation import ring_histograms
 
 # Package data (pyproject.toml), so that every install has them; reproduce with tools/train_weights.sh.
 DEFAULT_WEIGHTS = files("locnet") / "weights" / "locnet_weights.pt"
 DEFAULT_PP_WEIGHTS = files("locnet") / "weights" / "locnetpp_weights.pt"
-METHODS = ("locnet", "locnet++", "locnet++sc", "fast-histogram", "scan-context", "spin-image", "esf")
+METHODS = ("locnet", "locnet++", "locnet++sc", "locnet++rerank", "fast-histogram", "scan-context", "spin-image", "esf")
 
 
 class Fingerprinter:
     """Base: ``__call__(points, ring) -> (dim,)`` float32 for points (M, 3) and ring ids (M,) (only LocNet reads
-    them); ``pair_distances`` serves the evaluation."""
+    them); ``pair_distances`` serves the evaluation; ``rerank``: how an index of its fingerprints ranks them (None:
+    by Euclidean distance)."""
 
     method: str
     dim: int
     weights_sha256: str | None = None
     suggested_threshold: float | None = None
+    rerank: Rerank | None = None
 
     def __call__(self, points: np.ndarray, ring: np.ndarray | None = None) -> np.ndarray:
         raise NotImplementedError
@@ -167,6 +171,67 @@ class LocNetPPSpectrumFingerprinter(LocNetPPFingerprinter):
         return self.fuse(super().infer(representation), representation[1])
 
 
+@dataclass(frozen=True)
+class ColumnShiftRerank:
+    """How ``locnet++rerank`` compares two scans: ``weight`` x LocNet++'s Euclidean distance / ``fingerprint_scale``
+    + (1 - ``weight``) x Scan Context's column-shift distance / ``grid_scale``, each scale the part's median pair
+    distance. Chosen on the training family by tools/tune_rerank.py (best mean F1max at p = 3 m over its five KITTI
+    drives and the VLP-16 sessions); ``threshold``: the distance at F1max on its KITTI 00 drive; ``shortlist``: the
+    LocNet++ nearest that an index ranks again."""
+
+    weight: float = 0.3
+    fingerprint_scale: float = 17.264
+    grid_scale: float = 0.5859
+    threshold: float | None = 0.4855
+    shortlist: int = 50
+
+
+COLUMN_SHIFT = ColumnShiftRerank()
+
+
+class LocNetPPRerankFingerprinter(LocNetPPFingerprinter):
+    """LocNet++'s fingerprint followed by the scan's Scan Context grid (rings x sectors values). An index searches the
+    LocNet++ part and ranks its shortlist again by ``ColumnShiftRerank``'s distance: the grid's column shift keeps
+    the azimuthal order of a place, which every rotation-invariant fingerprint gives up (docs/benchmarks.md)."""
+
+    method = "locnet++rerank"
+
+    def __init__(self, weights: Path, threads: int | None = None, column_shift: ColumnShiftRerank = COLUMN_SHIFT):
+        super().__init__(weights, threads)
+        self.column_shift = column_shift
+        self.network_dim = self.dim
+        self.dim += sc.RINGS * sc.SECTORS
+        self.suggested_threshold = column_shift.threshold
+        self.rerank = Rerank(self.network_dim, column_shift.shortlist, self.distances_to)
+
+    def _append_grid(self, fingerprints: np.ndarray, polar: np.ndarray) -> np.ndarray:
+        polar = np.asarray(polar, dtype=np.float32)
+        return np.concatenate([fingerprints, polar.reshape(*polar.shape[:-2], -1)], axis=-1).astype(np.float32)
+
+    def batch_representations(self, images: np.ndarray, polar: np.ndarray, chunk: int = 512) -> np.ndarray:
+        if len(images) == 0:
+            return np.empty((0, self.dim), np.float32)
+        return self._append_grid(super().batch_representations(images, polar, chunk), polar)
+
+    def infer(self, representation: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        return self._append_grid(super().infer(representation), representation[1])
+
+    def pair_distances(self, descriptors: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        c = self.column_shift
+        descriptors = np.asarray(descriptors, dtype=np.float32)
+        grids = descriptors[:, self.network_dim :].reshape(len(descriptors), sc.RINGS, sc.SECTORS)
+        learned = euclidean_pair_distances(descriptors[:, : self.network_dim], i, j)
+        shift = np.maximum(sc.pair_distances(grids, i, j), 0.0)  # 1 - cosine: a same grid may round below 0
+        return (c.weight / c.fingerprint_scale) * learned + ((1 - c.weight) / c.grid_scale) * shift
+
+    def distances_to(self, query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+        """The distances of one fingerprint (dim,) to each of (n, dim)."""
+        n = len(candidates)
+        return self.pair_distances(
+            np.concatenate([query[None], candidates]), np.zeros(n, np.int64), np.arange(1, n + 1)
+        )
+
+
 class HandcraftedFingerprinter(Fingerprinter):
     def __init__(self, method: str, describe_points: Callable[[np.ndarray], np.ndarray]):
         self.method = method
@@ -195,13 +260,16 @@ def load_fingerprinter(
     weights: Path | str | None = None,
     threads: int | None = None,
     fusion: SpectrumFusion = FUSION,
+    column_shift: ColumnShiftRerank = COLUMN_SHIFT,
 ) -> Fingerprinter:
     """A fingerprinter by method name; ``weights`` None = the shipped weights (``DEFAULT_WEIGHTS``,
-    ``DEFAULT_PP_WEIGHTS``), ``threads`` torch's CPU threads (the learned methods only); ``fusion``: locnet++sc's."""
+    ``DEFAULT_PP_WEIGHTS``), ``threads`` torch's CPU threads (the learned methods only); ``fusion``: locnet++sc's;
+    ``column_shift``: locnet++rerank's."""
     learned = {
         "locnet": (LocNetFingerprinter, DEFAULT_WEIGHTS),
         "locnet++": (LocNetPPFingerprinter, DEFAULT_PP_WEIGHTS),
         "locnet++sc": (partial(LocNetPPSpectrumFingerprinter, fusion=fusion), DEFAULT_PP_WEIGHTS),
+        "locnet++rerank": (partial(LocNetPPRerankFingerprinter, column_shift=column_shift), DEFAULT_PP_WEIGHTS),
     }
     if method in learned:
         kind, default = learned[method]

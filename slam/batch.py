@@ -122,7 +122,7 @@ class BatchMapping:
         sessions = map_sessions(self.logs, self.config, self.scheduler)
         seconds["per-log tasks"] = time.perf_counter() - started
         started = time.perf_counter()
-        joined = join_maps([s.part() for s in sessions], self.config, self.fingerprinter.suggested_threshold)
+        joined = join_maps([s.part() for s in sessions], self.config, self.fingerprinter)
         seconds["join and optimization"] = time.perf_counter() - started
         result = BatchResult(sessions, joined, seconds)
         if self.out is not None:

@@ -298,7 +298,8 @@ class MapConfig(Section):
     map_voxel: float = Field(0.5, description="voxel size of the global map cloud (m)")
     fingerprint_method: str = Field(
         "locnet++",
-        description="locnet++ | locnet++sc (with the Scan Context spectrum) | locnet (the paper's) | fast-histogram | "
+        description="locnet++ | locnet++sc (with the Scan Context spectrum) | locnet++rerank (re-ranked by Scan "
+        "Context's column shift) | locnet (the paper's) | fast-histogram | "
         "scan-context | spin-image | esf",
     )
     weights: Path | None = Field(
@@ -412,7 +413,7 @@ class EvalConfig(Section):
     )
     frame_step: int = Field(5, description="evaluate every n-th scan of each trajectory")
     methods: list[str] = Field(
-        ["locnet++", "locnet++sc", "locnet", "fast-histogram", "scan-context", "spin-image", "esf"],
+        ["locnet++", "locnet++sc", "locnet++rerank", "locnet", "fast-histogram", "scan-context", "spin-image", "esf"],
         description="fingerprint methods compared",
     )
     cross_session_sensor: str = Field(

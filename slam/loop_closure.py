@@ -6,7 +6,8 @@ A keyframe is a candidate for the query only when at least ``exclude_recent_dist
 odometry travel separate them: consecutive keyframes look alike without being a revisit. Candidates
 are the ``top_k`` nearest fingerprints (kd-tree, ``locnet.index.FingerprintIndex``) whose distance is
 below the threshold: ``LoopConfig.max_fingerprint_distance``, else the fingerprinter's calibrated
-``suggested_threshold``, else none (top-k only, geometry alone decides).
+``suggested_threshold``, else none (top-k only, geometry alone decides). A fingerprinter with a ``rerank``
+(``locnet++rerank``) ranks the kd-tree's shortlist by its own distance, and the threshold applies to that.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from functools import partial
 
 import numpy as np
 
-from locnet.index import FingerprintIndex
+from locnet.index import FingerprintIndex, Rerank
 from slam.config import LoopConfig
 from slam.types import Keyframe, LoopCandidate, LoopClosure
 from slam.verification import LoopVerifier, PreparedSubmap
@@ -32,9 +33,10 @@ def candidate_threshold(config: LoopConfig, suggested_threshold: float | None = 
 
 
 class LoopDetector:
-    def __init__(self, config: LoopConfig, suggested_threshold: float | None = None):
+    def __init__(self, config: LoopConfig, suggested_threshold: float | None = None, rerank: Rerank | None = None):
         self.config = config
         self.threshold = candidate_threshold(config, suggested_threshold)
+        self.rerank = rerank
         self._fingerprints: list[np.ndarray] = []
         self._travelled: list[float] = []
         self._index: FingerprintIndex | None = None
@@ -50,7 +52,9 @@ class LoopDetector:
         candidates = []
         if eligible:
             if self._index is None or len(self._index) != eligible:  # rebuilt only when the prefix grew
-                self._index = FingerprintIndex(np.stack(self._fingerprints[:eligible]), self.config.index_backend)
+                self._index = FingerprintIndex(
+                    np.stack(self._fingerprints[:eligible]), self.config.index_backend, rerank=self.rerank
+                )
             distances, matches = self._index.query(fingerprint, k=self.config.top_k)
             candidates = [
                 LoopCandidate(query, int(match), float(distance))

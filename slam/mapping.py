@@ -90,7 +90,7 @@ class Mapper:
         self.odometry = Odometry(config.odometry, config.data, start)
         self.health = OdometryHealth(config.odometry)
         self.selector = KeyframeSelector(config.keyframes)
-        self.detector = LoopDetector(config.loops, fingerprinter.suggested_threshold)
+        self.detector = LoopDetector(config.loops, fingerprinter.suggested_threshold, fingerprinter.rerank)
         self.verifier = LoopVerifier(config.verification)
         self.graph = PoseGraph(config.graph)
         self.loop_closer = LoopCloser(self.verifier, config.loops, config.verification.background)

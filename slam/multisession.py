@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from locnet.index import FingerprintIndex
+from locnet.index import FingerprintIndex, Rerank
 from slam.config import GraphConfig, LoopConfig, PipelineConfig
 from slam.loop_closure import candidate_threshold
 from slam.map_changes import MapChanges, current_map_cloud, detect_changes
@@ -169,12 +169,14 @@ class SessionLinker:
         config: LoopConfig,
         suggested_threshold: float | None = None,
         deskew_errors: np.ndarray | None = None,
+        rerank: Rerank | None = None,
     ):
-        """``deskew_errors``: each map keyframe's ``Keyframe.deskew_error_deg`` (None: all 0)."""
+        """``deskew_errors``: each map keyframe's ``Keyframe.deskew_error_deg`` (None: all 0); ``rerank``: the
+        fingerprinter's (``LoopDetector``)."""
         self.poses = poses
         self.deskew_errors = np.zeros(len(poses)) if deskew_errors is None else np.asarray(deskew_errors)
         self.travel = chain_travel(poses, sessions)
-        self.index = FingerprintIndex(fingerprints, config.index_backend)
+        self.index = FingerprintIndex(fingerprints, config.index_backend, rerank=rerank)
         self.threshold = candidate_threshold(config, suggested_threshold)
         self.submap = submap
         self.verifier = verifier
@@ -303,6 +305,7 @@ class ExtendingMapper(Mapper):
         self.linker = SessionLinker(
             self.prior_graph.poses, self.prior_graph.sessions, prior.fingerprints, submap_source(prior),
             self.verifier, config.loops, fingerprinter.suggested_threshold, prior.keyframe_deskew_errors,
+            fingerprinter.rerank,
         )  # fmt: skip
         self.joined: JoinedMap | None = None
 
@@ -370,18 +373,19 @@ def stored_part(prior: PriorMap) -> MapPart:
     )  # fmt: skip
 
 
-def join_maps(parts: Sequence[MapPart], config: PipelineConfig, suggested_threshold: float | None) -> JoinedMap:
+def join_maps(parts: Sequence[MapPart], config: PipelineConfig, fingerprinter: Fingerprinter) -> JoinedMap:
     """Every part's sessions in one map, in the first part's frame: each later part linked (``SessionLinker``) to
     the map of the parts before it and placed there by its verified inter-session loops, then one graph of every
-    session optimized once. MapError naming the first part that overlaps none before it."""
+    session optimized once. ``fingerprinter``: the one that made the parts' fingerprints (its loop threshold and
+    ranking). MapError naming the first part that overlaps none before it."""
     verifier = LoopVerifier(config.verification)
     joint, offsets = parts[0].graph, [0]
     for k, part in enumerate(parts[1:], start=1):
         earlier = parts[:k]
         linker = SessionLinker(
             joint.poses, joint.sessions, np.concatenate([p.fingerprints for p in earlier]),
-            _joined_submaps(earlier, offsets), verifier, config.loops, suggested_threshold,
-            np.concatenate([p.deskew_errors for p in earlier]),
+            _joined_submaps(earlier, offsets), verifier, config.loops, fingerprinter.suggested_threshold,
+            np.concatenate([p.deskew_errors for p in earlier]), fingerprinter.rerank,
         )  # fmt: skip
         travel = chain_travel(part.graph.poses, part.graph.sessions)
         for i in range(len(part.graph)):
@@ -418,7 +422,7 @@ def merge_maps(a: PriorMap, b: PriorMap, config: PipelineConfig, fingerprinter: 
     no overlap is found."""
     for prior in (a, b):
         check_compatible(prior, fingerprinter)
-    return join_maps([stored_part(a), stored_part(b)], config, fingerprinter.suggested_threshold)
+    return join_maps([stored_part(a), stored_part(b)], config, fingerprinter)
 
 
 def assess_joined_map(joined: JoinedMap, config: PipelineConfig, verifier: LoopVerifier) -> MapQuality:

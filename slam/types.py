@@ -12,6 +12,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from locnet.errors import InputError
+from locnet.index import Rerank
 
 
 class DataError(InputError):
@@ -50,6 +51,7 @@ class Fingerprinter(Protocol):
     method: str
     weights_sha256: str | None  # None: a method without weights
     suggested_threshold: float | None  # a calibrated loop-candidate distance (None: none)
+    rerank: Rerank | None  # how an index ranks its fingerprints (None: Euclidean distance)
 
     def __call__(self, frame: Frame) -> np.ndarray: ...
 

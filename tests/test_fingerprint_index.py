@@ -103,3 +103,33 @@ def test_relocalizer_matches_through_the_configured_backend():
     for (xy_hnsw, d_hnsw), (xy_kdtree, d_kdtree) in zip(answers["hnsw"][1], answers["kdtree"][1]):
         np.testing.assert_array_equal(xy_hnsw, xy_kdtree)
         assert d_hnsw == pytest.approx(d_kdtree, rel=1e-5)
+
+
+def test_a_reranked_index_orders_its_shortlist_by_the_rerank_distance():
+    data, queries = clustered(d=8)
+    extra = np.random.default_rng(1).normal(0.0, 1.0, (len(data), 4)).astype(np.float32)
+    fingerprints = np.hstack([data, extra])  # 8 searched values, 4 more only the re-ranking reads
+
+    def l1(query, candidates):  # any distance over all 12 values
+        return np.abs(candidates - query).sum(axis=1)
+
+    whole = FingerprintIndex(fingerprints, rerank=fingerprint_index.Rerank(8, len(data), l1))
+    distances, indices = whole.query(fingerprints[7], k=5)  # a shortlist of the whole map: the exact L1 ranking
+    expected = np.argsort(l1(fingerprints[7], fingerprints), kind="stable")[:5]
+    np.testing.assert_array_equal(indices, expected)
+    np.testing.assert_allclose(distances, l1(fingerprints[7], fingerprints[expected]), rtol=1e-6)
+    # a short shortlist: only the searched values' nearest are re-ranked
+    short = FingerprintIndex(fingerprints, rerank=fingerprint_index.Rerank(8, 5, l1))
+    _, nearest = FingerprintIndex(data).query(queries, k=5)
+    both = np.hstack([queries, np.zeros((len(queries), 4), np.float32)])
+    d2, i2 = short.query(both, k=3)
+    assert i2.shape == d2.shape == (len(queries), 3)
+    for row in range(len(queries)):
+        assert set(i2[row]) <= set(nearest[row])
+        np.testing.assert_array_equal(
+            i2[row], nearest[row][np.argsort(l1(both[row], fingerprints[nearest[row]]), kind="stable")[:3]]
+        )
+    with pytest.raises(ValueError, match="k-nearest"):
+        short.query_radius(both[0], 1.0)
+    with pytest.raises(ValueError, match="at least 20"):
+        FingerprintIndex(fingerprints, rerank=fingerprint_index.Rerank(20, 5, l1))

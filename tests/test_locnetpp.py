@@ -209,3 +209,35 @@ def test_locnetpp_with_the_spectrum_is_rotation_invariant_and_weighs_both_parts(
     # the batch path (evaluation) gives what one scan gives
     image, polar = fused.representation_of(points, ring)
     assert np.allclose(fused.batch_representations(image[None], polar[None])[0], reference, atol=1e-6)
+
+
+def test_locnetpp_rerank_blends_the_learned_distance_with_the_column_shift():
+    network, reranked = load_fingerprinter("locnet++"), load_fingerprinter("locnet++rerank")
+    blend = reranked.column_shift
+    assert reranked.method == "locnet++rerank" and reranked.dim == network.dim + sc.RINGS * sc.SECTORS
+    assert reranked.suggested_threshold == blend.threshold and reranked.rerank.index_dims == network.dim
+    points, ring = street_scan(5, rings=64)
+    reference = reranked(points, ring)
+    # LocNet++'s fingerprint, then the Scan Context grid as it is
+    assert np.allclose(reference[: network.dim], network(points, ring))
+    assert np.array_equal(reference[network.dim :], sc.scan_context(points).ravel())
+    other_points, other_ring = street_scan(6, rings=64)
+    other = reranked(other_points, other_ring)
+    expected = (
+        blend.weight
+        * np.linalg.norm(network(points, ring) - network(other_points, other_ring))
+        / (blend.fingerprint_scale)
+        + (1 - blend.weight) * sc.distance(sc.scan_context(points), sc.scan_context(other_points)) / blend.grid_scale
+    )
+    assert np.isclose(reranked.distances_to(reference, other[None])[0], expected, rtol=1e-4)
+    assert reranked.distances_to(reference, other[None])[0] > reranked.suggested_threshold  # another street
+    # a turn of the scan by whole sectors: the column shift finds it, the learned part is invariant
+    assert reranked.distances_to(reference, reranked(turned(points, 12.0 + 1e-3), ring)[None])[0] < 1e-3
+    assert reranked.distances_to(reference, reranked(turned(points, 95.0), ring)[None])[0] < (
+        0.3 * reranked.suggested_threshold
+    )
+    # the evaluation's pair distances are the index's, and the batch path gives what one scan gives
+    both = np.stack([reference, other])
+    assert np.allclose(reranked.pair_distances(both, np.array([0]), np.array([1])), expected, rtol=1e-4)
+    image, polar = reranked.representation_of(points, ring)
+    assert np.allclose(reranked.batch_representations(image[None], polar[None])[0], reference, atol=1e-6)

@@ -141,6 +141,21 @@ def test_cli_maps_with_the_default_fingerprint_and_records_it(drive, tmp_path):
     assert prior.weights_sha256 == default.weights_sha256
 
 
+def test_a_reranked_fingerprint_maps_and_relocalizes_through_the_cli(drive, tmp_path):
+    """locnet++rerank stores LocNet++'s values and the Scan Context grid per keyframe; relocalize takes the method
+    from the map and ranks the map's fingerprints by the blended distance."""
+    out, reloc = tmp_path / "reranked", tmp_path / "reloc"
+    result = CliRunner().invoke(app, ["map", str(drive), "--out", str(out), "--frames", "0:20", "--method", "locnet++rerank"])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    prior = load_prior_map(out)
+    reranked = load_fingerprinter("locnet++rerank")
+    assert prior.fingerprint_method == "locnet++rerank" and prior.fingerprints.shape[1] == reranked.dim
+    result = CliRunner().invoke(app, ["relocalize", str(drive), "--map", str(out), "--out", str(reloc), "--frames", "0:20"])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    summary = json.loads((reloc / "summary.json").read_text())
+    assert summary["verdict"] == "localized" and summary["tracking_share"] > 0.8, summary
+
+
 def test_odometry_poses_refer_to_the_scan_stamp(tmp_path):
     """Regression: KISS-ICP's own deskew expresses each scan (and pose) at its sweep's last point, 0.1 s
     after the stamp the ground truth and the simulator use; through a 90 deg corner that alone put the

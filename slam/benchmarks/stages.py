@@ -65,6 +65,7 @@ REPRESENTATIONS = {
     "locnet": "ring histograms",
     "locnet++": "ring histograms + Scan Context grid",
     "locnet++sc": "ring histograms + Scan Context grid and its spectrum",
+    "locnet++rerank": "ring histograms + Scan Context grid, the grid kept for re-ranking",
 }
 
 
@@ -174,11 +175,12 @@ def isam2_updates(
     return np.array(plain), np.array(with_loop)
 
 
-def mcl_and_query(prior, reloc_fingerprints: np.ndarray, deltas: np.ndarray, config: PipelineConfig):
-    """Per-frame times (ms) of the kd-tree match and of the MCL update (predict + weight + resample)."""
+def mcl_and_query(prior, reloc_fingerprints: np.ndarray, deltas: np.ndarray, config: PipelineConfig, rerank=None):
+    """Per-frame times (ms) of the kd-tree match and of the MCL update (predict + weight + resample); ``rerank``:
+    the fingerprinter's."""
     # The keyframe submaps as ICP targets, as `relocalize` uses them.
     relocalizer = Relocalizer(
-        prior.keyframe_poses, prior.fingerprints, prior.map_cloud, config.reloc, submap_source(prior)
+        prior.keyframe_poses, prior.fingerprints, prior.map_cloud, config.reloc, submap_source(prior), rerank
     )
     query_ms, matches = timings_ms(relocalizer.match, [(f,) for f in reloc_fingerprints])
     steps = [
@@ -225,7 +227,7 @@ def stage_section(mode: Mode, config, fingerprinter, log, reloc_log, out_dir: Pa
 
     reloc_fingerprints = np.stack([fingerprinter(reloc_log[i]) for i in range(len(reloc_log))])
     deltas = odometry_only(reloc_log, config).deltas
-    query_ms, mcl_ms, relocalizer = mcl_and_query(prior, reloc_fingerprints, deltas, config)
+    query_ms, mcl_ms, relocalizer = mcl_and_query(prior, reloc_fingerprints, deltas, config, fingerprinter.rerank)
     track_ms = tracking_ms(relocalizer, log, mapping.odometry_poses, mapping.poses[0], mode.tracking_frames, config)
 
     reloc_pipeline = RelocalizationPipeline(reloc_log, prior, config, fingerprinter)

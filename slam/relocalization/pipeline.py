@@ -81,7 +81,7 @@ class RelocalizationPipeline:
     def _run(self) -> RelocResult:
         relocalizer = Relocalizer(
             self.prior_map.keyframe_poses, self.prior_map.fingerprints, self.prior_map.map_cloud, self.config.reloc,
-            submap_source(self.prior_map),
+            submap_source(self.prior_map), self.fingerprinter.rerank,
         )  # fmt: skip
         odometry = Odometry(self.config.odometry, self.config.data)
         continuity = ScanContinuity(self.config.odometry)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from locnet.index import FingerprintIndex
+from locnet.index import FingerprintIndex, Rerank
 from slam.config import RelocConfig
 from slam.relocalization.mcl import ParticleFilter
 from slam.relocalization.tracking import MapRegistration, PoseTracker, SubmapSource
@@ -71,12 +71,14 @@ class Relocalizer:
         map_cloud: np.ndarray,
         config: RelocConfig,
         submap: SubmapSource | None = None,
+        rerank: Rerank | None = None,
     ):
-        """``submap(i)``: keyframe i's local cloud in its own frame and its normals (the ICP target); None: the map cloud."""
+        """``submap(i)``: keyframe i's local cloud in its own frame and its normals (the ICP target); None: the map
+        cloud. ``rerank``: the fingerprinter's, how the map's fingerprints are ranked (None: Euclidean)."""
         self.config = config
         self.keyframe_poses = np.asarray(keyframe_poses, dtype=float)
         fingerprints = np.asarray(fingerprints, dtype=np.float32)
-        self.fingerprint_index = FingerprintIndex(fingerprints, config.index_backend)
+        self.fingerprint_index = FingerprintIndex(fingerprints, config.index_backend, rerank=rerank)
         self.max_fingerprint_distance = plausible_fingerprint_distance(fingerprints, config, self.fingerprint_index)
         self._keyframe_xy = cKDTree(self.keyframe_poses[:, :2, 3])
         self.filter = ParticleFilter(config, self.keyframe_poses[:, :2, 3])
