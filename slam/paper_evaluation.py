@@ -107,11 +107,12 @@ class Evaluation:
 
     def __init__(self, config, weights: Path | None = None, cache_dir: Path | None = None,
                  pp_weights: Path | None = None):  # fmt: skip
-        """``weights``: LocNet's, ``pp_weights``: LocNet++'s (None: the shipped ones)."""
+        """``weights``: LocNet's, ``pp_weights``: LocNet++'s, and so locnet++sc's and locnet++rerank's (None: the
+        shipped ones)."""
         self.config = config
         self.eval = config.eval
         self.cache_dir = Path(cache_dir or DEFAULT_CACHE)
-        learned = {"locnet": weights, "locnet++": pp_weights}
+        learned = {"locnet": weights, "locnet++": pp_weights, "locnet++sc": pp_weights, "locnet++rerank": pp_weights}
         self.fingerprinters = {
             m: load_fingerprinter(m, learned.get(m), config.train.threads) for m in self.eval.methods
         }

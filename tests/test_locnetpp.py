@@ -110,6 +110,13 @@ def test_locnetpp_trains_with_hard_negatives_and_loads_as_its_method(tmp_path):
     assert single.shape == (8,) and batch.shape == (1, 8)
     with pytest.raises(InputError, match="locnet\\+\\+"):
         load_fingerprinter("locnet", tmp_path / "pp.pt")
+    # evaluate --pp-weights: every LocNet++-based method reads the given weights, none the shipped ones
+    from slam.config import load_config
+    from slam.paper_evaluation import Evaluation
+
+    config = load_config(overrides={"eval.methods": ["locnet++", "locnet++sc", "locnet++rerank"]})
+    evaluation = Evaluation(config, pp_weights=tmp_path / "pp.pt", cache_dir=tmp_path / "cache")
+    assert {f.weights_sha256 for f in evaluation.fingerprinters.values()} == {fingerprinter.weights_sha256}
     with pytest.raises(ValueError, match="polar"):
         Trainer(TrainingSet(data.images, data.positions, data.stamps, data.worlds, data.logs),
                 RepresentationConfig(rings=16, buckets=24), PP_MODEL, config)  # fmt: skip

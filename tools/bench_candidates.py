@@ -9,8 +9,10 @@ such an earlier scan lies within p metres; it is recalled when one of its k cand
 
 The drives are ``locnet-slam evaluate``'s (``slam.paper_evaluation``: simulated scans on the real KITTI
 trajectories 00/02/05/06/08, HDL-64, every 5th scan, the descriptor cache). Scan Context ranks with its own
-column-shift distance over every earlier scan (its best case; the product searches its ring key). The union to use
-is chosen on the training family (``town``); the held-out family is printed beside it and plays no part in it.
+column-shift distance over every earlier scan (its best case; the product searches its ring key); ``locnet++rerank``
+as the product ranks it, through a ``FingerprintIndex`` of the earlier scans that re-ranks LocNet++'s shortlist. The
+union to use is chosen on the training family (``town``); the held-out family is printed beside it and plays no
+part in it.
 
     .venv/bin/python tools/bench_candidates.py            # table to tools/output/bench_candidates.md
 """
@@ -24,13 +26,14 @@ from pathlib import Path
 import numpy as np
 
 from locnet.evaluate import LABELS, fingerprints_of
+from locnet.index import FingerprintIndex
 from locnet.inference import load_fingerprinter
 from slam.benchmarks.harness import load_average
 from slam.config import load_config
 from slam.paper_evaluation import Evaluation
 
 OUTPUT = Path(__file__).resolve().parent / "output"
-SINGLE = ("locnet++", "scan-context", "locnet++sc", "locnet")
+SINGLE = ("locnet++", "scan-context", "locnet++sc", "locnet++rerank", "locnet")
 UNIONS = (("locnet++", "scan-context"), ("locnet", "scan-context"), ("locnet++", "locnet"))
 KS = (1, 2, 3, 5)
 P = 3.0
@@ -43,6 +46,10 @@ def rankings(fingerprinter, method: str, data: dict, eligible: list[np.ndarray])
     for query, earlier in enumerate(eligible):
         if len(earlier) == 0:
             out.append(earlier)
+            continue
+        if fingerprinter.rerank is not None:
+            index = FingerprintIndex(descriptors[earlier], rerank=fingerprinter.rerank)
+            out.append(earlier[np.atleast_1d(index.query(descriptors[query], k=max(KS))[1])])
             continue
         d = fingerprinter.pair_distances(descriptors, np.full(len(earlier), query), earlier)
         out.append(earlier[np.argsort(d, kind="stable")[: max(KS)]])

@@ -107,6 +107,7 @@ verification:
   heading_slack_deg: 15.0
   heading_drift_deg_per_m: 0.02
   max_loop_offset: 10.0
+  max_deskew_error_deg: 3.5
   stability_shift: 1.5
   stability_yaw_deg: 10.0
   stability_tolerance: 0.2
@@ -219,6 +220,7 @@ eval:
   methods:
   - locnet++
   - locnet++sc
+  - locnet++rerank
   - locnet
   - fast-histogram
   - scan-context
