@@ -297,10 +297,9 @@ class ChangesConfig(Section):
 class MapConfig(Section):
     map_voxel: float = Field(0.5, description="voxel size of the global map cloud (m)")
     fingerprint_method: str = Field(
-        "locnet++",
-        description="locnet++ | locnet++sc (with the Scan Context spectrum) | locnet++rerank (re-ranked by Scan "
-        "Context's column shift) | locnet (the paper's) | fast-histogram | "
-        "scan-context | spin-image | esf",
+        "locnet++rerank",
+        description="locnet++rerank (LocNet++ re-ranked by Scan Context's column shift) | locnet++ | locnet++sc (with "
+        "the Scan Context spectrum) | locnet (the paper's) | fast-histogram | scan-context | spin-image | esf",
     )
     weights: Path | None = Field(
         None, description="LocNet or LocNet++ weights file; None: the weights shipped with locnet"

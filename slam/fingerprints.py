@@ -13,6 +13,7 @@ from locnet import inference
 from locnet.config import RepresentationConfig
 from locnet.errors import InputError
 from locnet.representation import ring_histograms
+from slam.config import MapConfig
 from slam.types import DataError, Frame
 
 
@@ -43,8 +44,10 @@ class FrameFingerprinter:
         return getattr(self.fingerprinter, name)
 
 
-def load_fingerprinter(method: str = "locnet++", weights: Path | str | None = None, config=None) -> FrameFingerprinter:
-    """A Frame fingerprinter by method name (default LocNet++); ``weights`` None = the weights shipped with locnet
-    (LocNet and LocNet++ only); ``config`` (a PipelineConfig) supplies ``train.threads`` for torch."""
+def load_fingerprinter(method: str | None = None, weights: Path | str | None = None, config=None) -> FrameFingerprinter:
+    """A Frame fingerprinter by method name (None: ``map.fingerprint_method``'s default); ``weights`` None = the
+    weights shipped with locnet (the learned methods only); ``config`` (a PipelineConfig) supplies ``train.threads``
+    for torch."""
     threads = config.train.threads if config is not None else None
+    method = method or MapConfig.model_fields["fingerprint_method"].default
     return FrameFingerprinter(inference.load_fingerprinter(method, weights, threads))

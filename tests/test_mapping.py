@@ -136,7 +136,7 @@ def test_cli_maps_with_the_default_fingerprint_and_records_it(drive, tmp_path):
     assert result.exit_code == 0, result.output
     prior = load_prior_map(out)
     default = load_fingerprinter()
-    assert prior.fingerprint_method == load_config().map.fingerprint_method == default.method == "locnet++"
+    assert prior.fingerprint_method == load_config().map.fingerprint_method == default.method == "locnet++rerank"
     assert prior.manifest["fingerprint"]["dim"] == default.dim == prior.fingerprints.shape[1]
     assert prior.weights_sha256 == default.weights_sha256
 

@@ -34,7 +34,7 @@ MapWeightsOption = typer.Option(None, "--weights", "-w", help="LocNet or LocNet+
 MapMethodOption = typer.Option(
     None,
     "--method",
-    help="Fingerprints: locnet++ (default) | locnet++sc | locnet++rerank | locnet | fast-histogram | scan-context | spin-image | esf.",
+    help="Fingerprints: locnet++rerank (default) | locnet++ | locnet++sc | locnet | fast-histogram | scan-context | spin-image | esf.",
 )
 
 

@@ -37,7 +37,7 @@ def command(
     method: str | None = typer.Option(
         None,
         "--method",
-        help="locnet++ (default: map.fingerprint_method) | locnet++sc | locnet++rerank | locnet | fast-histogram | scan-context | spin-image | esf",
+        help="locnet++rerank (default: map.fingerprint_method) | locnet++ | locnet++sc | locnet | fast-histogram | scan-context | spin-image | esf",
     ),
     frames: str | None = FramesOption,
     weights: Path | None = typer.Option(
