@@ -216,20 +216,24 @@ class LocNetPPRerankFingerprinter(LocNetPPFingerprinter):
     def infer(self, representation: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
         return self._append_grid(super().infer(representation), representation[1])
 
-    def pair_distances(self, descriptors: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    def _blend(self, learned: np.ndarray, shift: np.ndarray) -> np.ndarray:
         c = self.column_shift
-        descriptors = np.asarray(descriptors, dtype=np.float32)
-        grids = descriptors[:, self.network_dim :].reshape(len(descriptors), sc.RINGS, sc.SECTORS)
-        learned = euclidean_pair_distances(descriptors[:, : self.network_dim], i, j)
-        shift = np.maximum(sc.pair_distances(grids, i, j), 0.0)  # 1 - cosine: a same grid may round below 0
+        shift = np.maximum(shift, 0.0)  # 1 - cosine: a grid against itself may round below 0
         return (c.weight / c.fingerprint_scale) * learned + ((1 - c.weight) / c.grid_scale) * shift
 
+    def _grids(self, descriptors: np.ndarray) -> np.ndarray:
+        return descriptors[..., self.network_dim :].reshape(*descriptors.shape[:-1], sc.RINGS, sc.SECTORS)
+
+    def pair_distances(self, descriptors: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        descriptors = np.asarray(descriptors, dtype=np.float32)
+        learned = euclidean_pair_distances(descriptors[:, : self.network_dim], i, j)
+        return self._blend(learned, sc.pair_distances(self._grids(descriptors), i, j))
+
     def distances_to(self, query: np.ndarray, candidates: np.ndarray) -> np.ndarray:
-        """The distances of one fingerprint (dim,) to each of (n, dim)."""
-        n = len(candidates)
-        return self.pair_distances(
-            np.concatenate([query[None], candidates]), np.zeros(n, np.int64), np.arange(1, n + 1)
-        )
+        """The distances of one fingerprint (dim,) to each of (n, dim): ``pair_distances`` of those pairs."""
+        query, candidates = np.asarray(query, dtype=np.float32), np.asarray(candidates, dtype=np.float32)
+        learned = np.linalg.norm(candidates[:, : self.network_dim] - query[: self.network_dim], axis=1)
+        return self._blend(learned, sc.distances_to(self._grids(query), self._grids(candidates)))
 
 
 class HandcraftedFingerprinter(Fingerprinter):

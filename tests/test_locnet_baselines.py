@@ -55,6 +55,8 @@ def test_scan_context_grid_and_shift_distance(scene):
     fast = sc.pair_distances(descriptors, i, j)
     np.testing.assert_allclose(fast, [sc.distance(descriptors[x], descriptors[y]) for x, y in zip(i, j)], atol=1e-5)
     assert fast[0] < fast[1]
+    # one query against many (a re-ranked shortlist): the same distances as the pairs
+    np.testing.assert_allclose(sc.distances_to(a, descriptors[1:]), fast[:2], atol=1e-6)
 
 
 def test_scan_context_grid_matches_the_polar_definition():

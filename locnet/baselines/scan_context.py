@@ -90,14 +90,28 @@ def yaw_between(query: np.ndarray, match: np.ndarray) -> float:
     return float(np.argmax(mean_cos[0]) * 2 * np.pi / np.shape(query)[-1])
 
 
-def _shift_similarities(descriptors: np.ndarray, i: np.ndarray, j: np.ndarray, chunk: int = 20000):
-    """Yields (start, (pairs, sectors) mean cosine similarity at every column shift) for chunks of the pairs."""
+def distances_to(query: np.ndarray, descriptors: np.ndarray) -> np.ndarray:
+    """Column-shift distance of one descriptor (rings, sectors) to each of (n, rings, sectors): ``pair_distances``
+    of the pairs (query, each), without gathering the query's spectrum once per pair (a re-ranked shortlist)."""
+    spectrum, occupied = _spectra(np.concatenate([np.asarray(query)[None], descriptors]))
+    sectors = np.shape(query)[-1]
+    similarity = np.fft.irfft((np.conj(spectrum[0])[None] * spectrum[1:]).sum(axis=1), n=sectors, axis=-1)
+    both = np.fft.irfft(np.conj(occupied[0])[None] * occupied[1:], n=sectors, axis=-1)
+    return (1.0 - (similarity / np.maximum(np.rint(both), 1.0)).max(axis=1)).astype(np.float32)
+
+
+def _spectra(descriptors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per descriptor: the DFT over the sectors of its unit columns, and of its occupied-column indicator."""
     descriptors = np.asarray(descriptors, dtype=np.float64)
-    sectors = descriptors.shape[-1]
     norms = np.linalg.norm(descriptors, axis=1, keepdims=True)  # per column
     unit = np.divide(descriptors, norms, out=np.zeros_like(descriptors), where=norms > 0)
-    spectrum = np.fft.rfft(unit, axis=-1)
-    occupied = np.fft.rfft((norms[:, 0] > 0).astype(np.float64), axis=-1)
+    return np.fft.rfft(unit, axis=-1), np.fft.rfft((norms[:, 0] > 0).astype(np.float64), axis=-1)
+
+
+def _shift_similarities(descriptors: np.ndarray, i: np.ndarray, j: np.ndarray, chunk: int = 20000):
+    """Yields (start, (pairs, sectors) mean cosine similarity at every column shift) for chunks of the pairs."""
+    sectors = np.shape(descriptors)[-1]
+    spectrum, occupied = _spectra(descriptors)
     for s in range(0, len(i), chunk):
         a, b = i[s : s + chunk], j[s : s + chunk]
         # correlation[k, shift] = sum over columns c of <unit_a[:, c], unit_b[:, c + shift]>
