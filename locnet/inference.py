@@ -124,6 +124,27 @@ class LocNetPPFingerprinter(LocNetFingerprinter):
         return sc.yaw_between(query_polar, match_polar)
 
 
+class ExtendedLocNetPPFingerprinter(LocNetPPFingerprinter):
+    """LocNet++'s fingerprint extended by a function of the scan's Scan Context grid (``fuse``); ``network_dim``:
+    the LocNet++ part's length."""
+
+    def __init__(self, weights: Path, threads: int | None = None):
+        super().__init__(weights, threads)
+        self.network_dim = self.dim
+
+    def fuse(self, fingerprints: np.ndarray, polar: np.ndarray) -> np.ndarray:
+        """(n, d) LocNet++ fingerprints and their (n, rings, sectors) grids -> (n, dim) fingerprints."""
+        raise NotImplementedError
+
+    def batch_representations(self, images: np.ndarray, polar: np.ndarray, chunk: int = 512) -> np.ndarray:
+        if len(images) == 0:
+            return np.empty((0, self.dim), np.float32)
+        return self.fuse(super().batch_representations(images, polar, chunk), polar)
+
+    def infer(self, representation: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        return self.fuse(super().infer(representation), representation[1])
+
+
 @dataclass(frozen=True)
 class SpectrumFusion:
     """How ``locnet++sc`` weighs LocNet++'s fingerprint against the Scan Context grid's azimuth spectrum: each part
@@ -141,7 +162,7 @@ class SpectrumFusion:
 FUSION = SpectrumFusion()
 
 
-class LocNetPPSpectrumFingerprinter(LocNetPPFingerprinter):
+class LocNetPPSpectrumFingerprinter(ExtendedLocNetPPFingerprinter):
     """LocNet++'s fingerprint with the azimuth spectrum of the scan's Scan Context grid appended (``SpectrumFusion``):
     both rotation invariant, so one Euclidean distance (and so the kd-tree) serves both. On worlds the network never
     saw, the spectrum holds where the learned part falls short (docs/benchmarks.md)."""
@@ -151,7 +172,6 @@ class LocNetPPSpectrumFingerprinter(LocNetPPFingerprinter):
     def __init__(self, weights: Path, threads: int | None = None, fusion: SpectrumFusion = FUSION):
         super().__init__(weights, threads)
         self.fusion = fusion
-        self.network_dim = self.dim
         self.dim += sc.RINGS * fusion.harmonics
         self.suggested_threshold = fusion.threshold
 
@@ -161,14 +181,6 @@ class LocNetPPSpectrumFingerprinter(LocNetPPFingerprinter):
         spectrum = sc.azimuth_spectrum(polar, f.harmonics)
         parts = [fingerprints * (f.weight / f.fingerprint_scale), spectrum * ((1 - f.weight) / f.spectrum_scale)]
         return np.concatenate(parts, axis=-1).astype(np.float32)
-
-    def batch_representations(self, images: np.ndarray, polar: np.ndarray, chunk: int = 512) -> np.ndarray:
-        if len(images) == 0:
-            return np.empty((0, self.dim), np.float32)
-        return self.fuse(super().batch_representations(images, polar, chunk), polar)
-
-    def infer(self, representation: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-        return self.fuse(super().infer(representation), representation[1])
 
 
 @dataclass(frozen=True)
@@ -189,7 +201,7 @@ class ColumnShiftRerank:
 COLUMN_SHIFT = ColumnShiftRerank()
 
 
-class LocNetPPRerankFingerprinter(LocNetPPFingerprinter):
+class LocNetPPRerankFingerprinter(ExtendedLocNetPPFingerprinter):
     """LocNet++'s fingerprint followed by the scan's Scan Context grid (rings x sectors values). An index searches the
     LocNet++ part and ranks its shortlist again by ``ColumnShiftRerank``'s distance: the grid's column shift keeps
     the azimuthal order of a place, which every rotation-invariant fingerprint gives up (docs/benchmarks.md)."""
@@ -199,22 +211,13 @@ class LocNetPPRerankFingerprinter(LocNetPPFingerprinter):
     def __init__(self, weights: Path, threads: int | None = None, column_shift: ColumnShiftRerank = COLUMN_SHIFT):
         super().__init__(weights, threads)
         self.column_shift = column_shift
-        self.network_dim = self.dim
         self.dim += sc.RINGS * sc.SECTORS
         self.suggested_threshold = column_shift.threshold
         self.rerank = Rerank(self.network_dim, column_shift.shortlist, self.distances_to)
 
-    def _append_grid(self, fingerprints: np.ndarray, polar: np.ndarray) -> np.ndarray:
+    def fuse(self, fingerprints: np.ndarray, polar: np.ndarray) -> np.ndarray:
         polar = np.asarray(polar, dtype=np.float32)
         return np.concatenate([fingerprints, polar.reshape(*polar.shape[:-2], -1)], axis=-1).astype(np.float32)
-
-    def batch_representations(self, images: np.ndarray, polar: np.ndarray, chunk: int = 512) -> np.ndarray:
-        if len(images) == 0:
-            return np.empty((0, self.dim), np.float32)
-        return self._append_grid(super().batch_representations(images, polar, chunk), polar)
-
-    def infer(self, representation: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-        return self._append_grid(super().infer(representation), representation[1])
 
     def _blend(self, learned: np.ndarray, shift: np.ndarray) -> np.ndarray:
         c = self.column_shift
