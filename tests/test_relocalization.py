@@ -262,3 +262,22 @@ def test_a_drive_outside_the_map_cannot_localize(tmp_path, town_map):
     result = RelocalizationPipeline(log, prior, config, fingerprinter, out=tmp_path / "reloc").run()
     assert set(result.statuses) == {SEARCHING} and not result.localized
     assert result.summary["verdict"].startswith("cannot localize")
+
+
+def test_relocalization_refuses_a_fingerprinter_of_another_method(tmp_path):
+    """A map of locnet++ fingerprints (32 values) cannot be searched with locnet++rerank's (LocNet++ + the grid):
+    a clear error, before any frame is read."""
+    from slam.config import PipelineConfig
+    from slam.fingerprints import load_fingerprinter
+    from slam.map_io import PriorMap
+    from slam.relocalization import RelocalizationPipeline
+    from slam.types import DataError
+
+    reranked = load_fingerprinter("locnet++rerank")
+    prior = PriorMap(
+        path=tmp_path, manifest={}, keyframe_ids=np.arange(2), keyframe_poses=np.stack([np.eye(4)] * 2),
+        keyframe_stamps=np.arange(2.0), keyframe_frames=np.arange(2), fingerprints=np.zeros((2, 32), np.float32),
+        map_cloud=np.zeros((10, 3)), loops=[], fingerprint_method="locnet++", weights_sha256=reranked.weights_sha256,
+    )  # fmt: skip
+    with pytest.raises(DataError, match="locnet\\+\\+ fingerprints, but the fingerprinter is locnet\\+\\+rerank"):
+        RelocalizationPipeline(None, prior, PipelineConfig().finalize(), reranked)

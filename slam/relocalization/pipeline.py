@@ -65,6 +65,12 @@ class RelocalizationPipeline:
         self._check_compatible()
 
     def _check_compatible(self) -> None:
+        built_with = self.prior_map.fingerprint_method
+        if built_with != self.fingerprinter.method:
+            raise DataError(
+                f"{self.prior_map.path}: map built with {built_with} fingerprints, but the fingerprinter is "
+                f"{self.fingerprinter.method}; fingerprints are not comparable"
+            )
         expected = self.prior_map.weights_sha256
         if expected is not None and self.fingerprinter.weights_sha256 != expected:
             raise DataError(
