@@ -57,6 +57,13 @@ def test_scan_context_grid_and_shift_distance(scene):
     assert fast[0] < fast[1]
     # one query against many (a re-ranked shortlist): the same distances as the pairs
     np.testing.assert_allclose(sc.distances_to(a, descriptors[1:]), fast[:2], atol=1e-6)
+    # ... also across the chunks it takes a shortlist in (50 here: 26 a chunk), empty columns included
+    rng = np.random.default_rng(3)
+    shortlist = np.stack([yaw(scene, angle) for angle in rng.uniform(0, 2 * np.pi, 49)])
+    shortlist = np.concatenate([np.stack([sc.scan_context(points) for points in shortlist]), other[None]])
+    many = np.concatenate([a[None], shortlist])
+    pairs = sc.pair_distances(many, np.zeros(50, np.int64), np.arange(1, 51))
+    np.testing.assert_allclose(sc.distances_to(a, shortlist), pairs, atol=1e-6)
 
 
 def test_scan_context_grid_matches_the_polar_definition():

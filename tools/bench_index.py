@@ -21,13 +21,16 @@ from __future__ import annotations
 import argparse
 import gc
 import os
+import pickle
 import time
 from pathlib import Path
 
 import numpy as np
 
 from locnet import index as fingerprint_index
+from locnet.baselines import scan_context as sc
 from locnet.index import FingerprintIndex
+from locnet.inference import Fingerprinter
 from slam.benchmarks.harness import load_average, simulated_log
 from slam.benchmarks.stages import FaissIVF, Section, _nearest, index_mib, median_p95, timings_ms, write_report
 from slam.config import load_config
@@ -38,14 +41,14 @@ OUTPUT = Path(__file__).resolve().parent / "output"
 LOGS = OUTPUT / "bench_logs"
 
 
-def real_fingerprints(route: str, frames: str, method: str, config) -> tuple[np.ndarray, np.ndarray, str]:
+def real_fingerprints(route: str, frames: str, method: str, config) -> tuple[np.ndarray, np.ndarray, Fingerprinter]:
     """``method``'s fingerprints of sessions 0 and 1 over the same route poses (cached next to the logs)."""
     fingerprinter = load_fingerprinter(method, config.map.weights, config)
     weights = (fingerprinter.weights_sha256 or "none")[:12]
     cache = LOGS / f"bench_index_{route}_{frames.replace(':', '-')}_{fingerprinter.method}_{weights}.npz"
     if cache.is_file():
         stored = np.load(cache)
-        return stored["s0"], stored["s1"], fingerprinter.method
+        return stored["s0"], stored["s1"], fingerprinter
     sessions = []
     for session in (0, 1):
         log = simulated_log(LOGS, route, frames, config, session=session, isolate=True)
@@ -54,26 +57,54 @@ def real_fingerprints(route: str, frames: str, method: str, config) -> tuple[np.
         sessions.append(np.stack(rows).astype(np.float32))
     count = min(len(s) for s in sessions)
     np.savez(cache, s0=sessions[0][:count], s1=sessions[1][:count])
-    return sessions[0][:count], sessions[1][:count], fingerprinter.method
+    return sessions[0][:count], sessions[1][:count], fingerprinter
 
 
 class FleetFingerprints:
-    """Keyframes and queries drawn to match the real fingerprints' statistics (see the module docstring)."""
+    """Keyframes and queries drawn to match the real fingerprints' statistics (see the module docstring).
 
-    def __init__(self, session0: np.ndarray, session1: np.ndarray, rng: np.random.Generator):
+    A re-ranked fingerprint (``head`` < d values searched, the rest a Scan Context grid of ``RINGS`` x ``SECTORS``)
+    draws only its searched values from the Gaussians: a new place's grid takes each ring from a random real place,
+    turned by its own random column shift, and a revisit adds to each cell Gaussian noise with that cell's spread
+    of (session 1 - session 0) where the cell is occupied, clipped at 0 (a cell holds a height, 0 when empty)."""
+
+    def __init__(self, session0: np.ndarray, session1: np.ndarray, rng: np.random.Generator, head: int | None = None):
+        self.head = head or session0.shape[1]
         self.real, self.later, self.rng = session0.astype(np.float64), session1.astype(np.float64), rng
-        self.mean, self.cov = self.real.mean(axis=0), np.cov(self.real, rowvar=False)
-        self.revisit_cov = np.cov(self.later - self.real, rowvar=False)
-        self.places = self.real
+        real, later = self.real[:, : self.head], self.later[:, : self.head]
+        self.mean, self.cov = real.mean(axis=0), np.cov(real, rowvar=False)
+        self.revisit_cov = np.cov(later - real, rowvar=False)
+        self.grid_noise = (session1[:, self.head :] - session0[:, self.head :]).std(axis=0).astype(np.float32)
+        self.places = session0.astype(np.float32)
 
-    def revisits(self, places: np.ndarray) -> np.ndarray:
-        change = self.rng.multivariate_normal(np.zeros(len(self.mean)), self.revisit_cov, len(places))
-        return (places + change).astype(np.float32)
+    def revisits(self, places: np.ndarray, chunk: int = 100_000) -> np.ndarray:
+        out = np.empty(places.shape, np.float32)
+        for s in range(0, len(places), chunk):
+            rows = places[s : s + chunk]
+            change = self.rng.multivariate_normal(np.zeros(self.head), self.revisit_cov, len(rows))
+            out[s : s + len(rows), : self.head] = rows[:, : self.head] + change
+            if self.head < places.shape[1]:
+                grid = rows[:, self.head :]
+                noise = self.rng.standard_normal(grid.shape, dtype=np.float32) * self.grid_noise
+                out[s : s + len(rows), self.head :] = np.where(grid > 0, np.maximum(grid + noise, 0.0), 0.0)
+        return out
 
     def keyframes(self, n: int, visits: int) -> np.ndarray:
         count = max(len(self.real), n // visits)
-        drawn = self.rng.multivariate_normal(self.mean, self.cov, count - len(self.real))
-        self.places = np.vstack([self.real, drawn])
+        drawn = np.empty((count - len(self.real), self.real.shape[1]), np.float32)
+        drawn[:, : self.head] = self.rng.multivariate_normal(self.mean, self.cov, len(drawn))
+        if self.head < self.real.shape[1]:
+            grids = self.real[:, self.head :].astype(np.float32).reshape(len(self.real), sc.RINGS, sc.SECTORS)
+            ring = np.arange(sc.RINGS)
+            for s in range(0, len(drawn), 100_000):
+                rows = len(drawn[s : s + 100_000])
+                source = self.rng.integers(0, len(grids), (rows, sc.RINGS))
+                shift = self.rng.integers(0, sc.SECTORS, (rows, sc.RINGS))
+                sector = (np.arange(sc.SECTORS) + shift[..., None]) % sc.SECTORS
+                drawn[s : s + rows, self.head :] = grids[source[..., None], ring[None, :, None], sector].reshape(
+                    rows, -1
+                )
+        self.places = np.vstack([self.real.astype(np.float32), drawn])
         return self.revisits(self.places[np.arange(n) % count])
 
     def queries(self, count: int) -> np.ndarray:
@@ -86,7 +117,16 @@ def measure(build, data: np.ndarray, queries: np.ndarray, exact: np.ndarray) -> 
     started = time.perf_counter()
     index = build(data)
     build_s = time.perf_counter() - started
-    return {"index": index, "build_s": build_s, "mib": index_mib(index), **timed(index, queries, exact)}
+    return {"index": index, "build_s": build_s, "mib": memory_mib(index), **timed(index, queries, exact)}
+
+
+def memory_mib(index) -> float:
+    """``index_mib``; of a re-ranked index, its searched part serialized plus its whole fingerprints: the re-rank
+    distance is a method of the fingerprinter (its network), not the index's data."""
+    if not isinstance(index, FingerprintIndex) or index.rerank is None:
+        return index_mib(index)
+    parts = {name: value for name, value in vars(index).items() if name not in ("rerank", "fingerprints")}
+    return (len(pickle.dumps(parts, protocol=pickle.HIGHEST_PROTOCOL)) + index.fingerprints.nbytes) / 2**20
 
 
 def timed(index, queries: np.ndarray, exact: np.ndarray) -> dict:
@@ -111,43 +151,61 @@ def main() -> None:
     parser.add_argument("--visits", type=int, default=10, help="keyframes per place: sessions over the same streets")
     parser.add_argument("--ef-search", default="16,32,64,128", help="HNSW efSearch values timed on one graph")
     parser.add_argument("--method", help="fingerprint method (default: the config's, map.fingerprint_method)")
-    parser.add_argument("--out", type=Path, default=OUTPUT / "bench_index.md")
+    parser.add_argument("--out", type=Path, help="the Markdown report (default: tools/output/bench_index_METHOD.md)")
     args = parser.parse_args()
     import faiss
 
     config = load_config()
     sizes = [int(float(s)) for s in args.sizes.split(",")]
     ef_values = [int(e) for e in args.ef_search.split(",")]
-    method = args.method or config.map.fingerprint_method
-    session0, session1, method = real_fingerprints(args.route, args.frames, method, config)
-    print(
-        f"{len(session0)} real {method} fingerprints per session, {session0.shape[1]}-d; {load_average()}", flush=True
+    session0, session1, fingerprinter = real_fingerprints(
+        args.route, args.frames, args.method or config.map.fingerprint_method, config
     )
-    fleet = FleetFingerprints(session0, session1, np.random.default_rng(0))
+    method, rerank = fingerprinter.method, fingerprinter.rerank
+    out = args.out or OUTPUT / f"bench_index_{method}.md"
+    searched = rerank.index_dims if rerank else session0.shape[1]
+    print(
+        f"{len(session0)} real {method} fingerprints per session, {session0.shape[1]}-d ({searched} searched); "
+        f"{load_average()}",
+        flush=True,
+    )
+    fleet = FleetFingerprints(session0, session1, np.random.default_rng(0), head=searched)
     m, efc, efs = fingerprint_index.HNSW_M, fingerprint_index.HNSW_EF_CONSTRUCTION, fingerprint_index.HNSW_EF_SEARCH
+    reranked = (
+        f" Re-ranked as the product does: each backend searches the first {searched} values and its "
+        f"{rerank.shortlist} nearest are ranked again over all {session0.shape[1]} (`locnet.index.Rerank`); memory is "
+        "the searched part serialized plus the whole fingerprints; recall@1 here is the share of queries answered by "
+        "the keyframe that the exact shortlist (faiss IndexFlatL2 on the searched values) gives after the same re-rank."
+        if rerank
+        else ""
+    )
     section = Section(
-        f"Fingerprint index, {method} ({session0.shape[1]}-d), one query at a time, k=1",
+        f"Fingerprint index, {method} ({session0.shape[1]}-d{f', {searched} searched' if rerank else ''}), "
+        "one query at a time, k=1",
         ["keyframes", "backend", "build s", "memory MiB", "query median us", "query p95 us", "median / kdtree",
          "recall@1", "load (1 min)"],
         note=f"faiss {faiss.__version__}: builds with {faiss.omp_get_max_threads()} OpenMP threads (its default), "
         "queries with 1 (as `locnet-slam bench`; with 2, single exact faiss queries stalled on the loaded machine); "
         f"HNSW M {m}, efConstruction {efc}; the product's efSearch is {efs} (`hnsw` in the config). Keyframes: "
-        f"{args.visits} per place; places: {len(session0)} real plus Gaussian draws; queries: "
-        f"{min(args.queries, len(session1))} real session-1 fingerprints plus fresh revisits, {args.queries} in all. "
-        f"Command: `.venv/bin/python tools/bench_index.py --sizes {args.sizes} --queries {args.queries}"
+        f"{args.visits} per place; places: {len(session0)} real plus drawn ones; queries: "
+        f"{min(args.queries, len(session1))} real session-1 fingerprints plus fresh revisits, {args.queries} in all."
+        f"{reranked} Command: `.venv/bin/python tools/bench_index.py --sizes {args.sizes} --queries {args.queries}"
         f"{f' --method {args.method}' if args.method else ''}`.",
     )  # fmt: skip
     for n in sizes:
-        data, queries = fleet.keyframes(n, args.visits), None
+        data = fleet.keyframes(n, args.visits)
         queries = fleet.queries(args.queries)
-        flat = FingerprintIndex(data, "faiss")
+        flat = FingerprintIndex(data, "faiss", rerank=rerank)
         exact = flat.query(queries, k=1)[1][:, 0]  # the exact nearest keyframe of every query, in one batch
         rows = {
-            "kdtree (scipy cKDTree)": measure(FingerprintIndex, data, queries, exact),
-            "faiss (IndexFlatL2, exact)": measure(lambda f: FingerprintIndex(f, "faiss"), data, queries, exact),
+            "kdtree (scipy cKDTree)": measure(lambda f: FingerprintIndex(f, rerank=rerank), data, queries, exact),
+            "faiss (IndexFlatL2, exact)": measure(
+                lambda f: FingerprintIndex(f, "faiss", rerank=rerank), data, queries, exact
+            ),
         }
-        rows["faiss IVFFlat (as `locnet-slam bench`; not a backend)"] = measure(FaissIVF, data, queries, exact)
-        hnsw = measure(lambda f: FingerprintIndex(f, "hnsw"), data, queries, exact)
+        if rerank is None:  # not a backend: a re-ranked index has no IVF
+            rows["faiss IVFFlat (as `locnet-slam bench`; not a backend)"] = measure(FaissIVF, data, queries, exact)
+        hnsw = measure(lambda f: FingerprintIndex(f, "hnsw", rerank=rerank), data, queries, exact)
         for ef in ef_values:
             hnsw["index"]._faiss.hnsw.efSearch = ef
             rows[f"hnsw (HNSW, efSearch {ef}{', default' if ef == efs else ''})"] = {
@@ -164,8 +222,8 @@ def main() -> None:
             print(" | ".join(section.rows[-1]), flush=True)
         del rows, hnsw, flat, data
     header = f"# Fingerprint index at fleet scale\n\n{load_average()} at the end; {os.cpu_count()} cores."
-    write_report(args.out, header, [section])
-    print(f"\n{section.markdown()}\n\nwritten to {args.out}")
+    write_report(out, header, [section])
+    print(f"\n{section.markdown()}\n\nwritten to {out}")
 
 
 if __name__ == "__main__":

@@ -92,20 +92,31 @@ def yaw_between(query: np.ndarray, match: np.ndarray) -> float:
 
 def distances_to(query: np.ndarray, descriptors: np.ndarray) -> np.ndarray:
     """Column-shift distance of one descriptor (rings, sectors) to each of (n, rings, sectors): ``pair_distances``
-    of the pairs (query, each), without gathering the query's spectrum once per pair (a re-ranked shortlist)."""
-    spectrum, occupied = _spectra(np.concatenate([np.asarray(query)[None], descriptors]))
-    sectors = np.shape(query)[-1]
-    similarity = np.fft.irfft((np.conj(spectrum[0])[None] * spectrum[1:]).sum(axis=1), n=sectors, axis=-1)
-    both = np.fft.irfft(np.conj(occupied[0])[None] * occupied[1:], n=sectors, axis=-1)
-    return (1.0 - (similarity / np.maximum(np.rint(both), 1.0)).max(axis=1)).astype(np.float32)
+    of the pairs (query, each), without gathering the query's spectrum once per pair (a re-ranked shortlist). In
+    float32 (within ~1e-7 of the float64 ``pair_distances``): a query's shortlist is small and latency counts."""
+    spectrum, occupied = _spectra(np.asarray(query)[None], np.float32)
+    rings, sectors = np.shape(query)
+    # Candidates in chunks whose temporaries stay under glibc's default 128 KiB mmap threshold: a larger array is
+    # mapped afresh on each call and its pages faulted in, which made a shortlist of 50 about twice as slow.
+    chunk = max(1, _MMAP_THRESHOLD_BYTES // (rings * (sectors // 2 + 1) * np.dtype(np.complex64).itemsize))
+    out = np.empty(len(descriptors), np.float32)
+    for s in range(0, len(descriptors), chunk):
+        spectra, occupancies = _spectra(descriptors[s : s + chunk], np.float32)
+        similarity = np.fft.irfft((np.conj(spectrum) * spectra).sum(axis=1), n=sectors, axis=-1)
+        both = np.fft.irfft(np.conj(occupied) * occupancies, n=sectors, axis=-1)
+        out[s : s + len(spectra)] = 1.0 - (similarity / np.maximum(np.rint(both), 1.0)).max(axis=1)
+    return out
 
 
-def _spectra(descriptors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+_MMAP_THRESHOLD_BYTES = 128 * 1024
+
+
+def _spectra(descriptors: np.ndarray, dtype=np.float64) -> tuple[np.ndarray, np.ndarray]:
     """Per descriptor: the DFT over the sectors of its unit columns, and of its occupied-column indicator."""
-    descriptors = np.asarray(descriptors, dtype=np.float64)
+    descriptors = np.asarray(descriptors, dtype=dtype)
     norms = np.linalg.norm(descriptors, axis=1, keepdims=True)  # per column
     unit = np.divide(descriptors, norms, out=np.zeros_like(descriptors), where=norms > 0)
-    return np.fft.rfft(unit, axis=-1), np.fft.rfft((norms[:, 0] > 0).astype(np.float64), axis=-1)
+    return np.fft.rfft(unit, axis=-1), np.fft.rfft((norms[:, 0] > 0).astype(dtype), axis=-1)
 
 
 def _shift_similarities(descriptors: np.ndarray, i: np.ndarray, j: np.ndarray, chunk: int = 20000):
