@@ -12,7 +12,9 @@ Layout (``MAP_FORMAT_VERSION`` 3), every file listed with its sha256 in ``manife
 - ``keyframes.npz``   ids (K,), poses (K,4,4) optimized world_T_lidar, stamps (K,), frames (K,) input frame indices
                       (of the keyframe's own session), sessions (K,) the session of each keyframe (version 3),
                       deskew_errors (K,) each submap's ``Keyframe.deskew_error_deg`` (maps without it: 0)
-- ``fingerprints.npy``  (K, d) float32, row i belongs to keyframe i
+- ``fingerprints.npy``  (K, d) float32, row i belongs to keyframe i; memory-mapped when read, like the submaps:
+  an index copies the values it searches, and a re-ranked one (``locnet++rerank``'s Scan Context grids, 4.8 kB a
+  keyframe) reads only the rows of each query's shortlist
 - ``submaps/points.npy`` (M, 3) float32, every keyframe's local cloud in its own frame, concatenated;
   ``submaps/offsets.npy`` (K+1,) int64: keyframe i owns rows offsets[i]:offsets[i+1];
   ``submaps/normals.npy`` (M, 3) float16, the unit normal of each point (version 2; version 1 maps have
@@ -486,7 +488,7 @@ def load_prior_map(path: Path | str, expected_weights_sha256: str | None = None,
             keyframe_poses=keyframes["poses"],
             keyframe_stamps=keyframes["stamps"],
             keyframe_frames=keyframes["frames"],
-            fingerprints=np.load(path / "fingerprints.npy"),
+            fingerprints=np.load(path / "fingerprints.npy", mmap_mode="r"),
             map_cloud=np.asarray(cloud.points),
             loops=_read_loops(path / "loops.csv"),
             fingerprint_method=fingerprint["method"],

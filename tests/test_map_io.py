@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import slam.map_io as map_io
+from locnet.index import FingerprintIndex, Rerank
 from slam.config import PipelineConfig
 from slam.map_io import MAP_FORMAT_VERSION, MapError, load_prior_map, save_prior_map
 from slam.pose_graph import PoseGraph, load_g2o
@@ -77,6 +78,12 @@ def test_round_trip_writes_every_file(tmp_path):
     np.testing.assert_allclose(prior.keyframe_poses, np.stack([kf.pose for kf in kfs]))
     np.testing.assert_array_equal(prior.keyframe_frames, [kf.frame_index for kf in kfs])
     np.testing.assert_allclose(prior.fingerprints, np.stack([kf.fingerprint for kf in kfs]), rtol=1e-6)
+    # read from disk as queries need them: an index over the map's fingerprints holds no copy of what it re-ranks
+    assert isinstance(prior.fingerprints, np.memmap)
+    rerank = Rerank(index_dims=2, shortlist=3, distance=lambda q, c: np.linalg.norm(c - q, axis=1))
+    index = FingerprintIndex(prior.fingerprints, rerank=rerank)
+    assert np.shares_memory(index.fingerprints, prior.fingerprints)
+    assert index.query(prior.fingerprints[4], k=1)[1] == 4
     for i, kf in enumerate(kfs):
         np.testing.assert_allclose(prior.submap(i), kf.submap, atol=1e-5)  # stored as float32
         np.testing.assert_allclose(prior.submap_normals(i), kf.normals, atol=2e-3)  # float16
