@@ -120,13 +120,39 @@ def measure(build, data: np.ndarray, queries: np.ndarray, exact: np.ndarray) -> 
     return {"index": index, "build_s": build_s, "mib": memory_mib(index), **timed(index, queries, exact)}
 
 
-def memory_mib(index) -> float:
-    """``index_mib``; of a re-ranked index, its searched part serialized plus its whole fingerprints: the re-rank
-    distance is a method of the fingerprinter (its network), not the index's data."""
+def memory_mib(index, in_memory: bool = True) -> float:
+    """``index_mib``; of a re-ranked index, its searched part serialized plus its whole fingerprints when they are in
+    memory (``in_memory``): the re-rank distance is a method of the fingerprinter (its network), not the index's
+    data."""
     if not isinstance(index, FingerprintIndex) or index.rerank is None:
         return index_mib(index)
     parts = {name: value for name, value in vars(index).items() if name not in ("rerank", "fingerprints")}
-    return (len(pickle.dumps(parts, protocol=pickle.HIGHEST_PROTOCOL)) + index.fingerprints.nbytes) / 2**20
+    held = len(pickle.dumps(parts, protocol=pickle.HIGHEST_PROTOCOL))
+    return (held + (index.fingerprints.nbytes if in_memory else 0)) / 2**20
+
+
+def measure_memory_mapped(data: np.ndarray, rerank, queries: np.ndarray, exact: np.ndarray) -> dict:
+    """The hnsw index as ``relocalize`` builds it over a loaded map: on ``fingerprints.npy`` memory-mapped
+    (``slam.map_io``). Memory: what it holds besides the file, serialized; the grids stay in the file, read through
+    the page cache (the file was just written: queries read it warm)."""
+    path = LOGS / "bench_index_fingerprints.npy"
+    np.save(path, data)
+    try:
+        mapped = np.load(path, mmap_mode="r")
+        gc.collect()
+        started = time.perf_counter()
+        index = FingerprintIndex(mapped, "hnsw", rerank=rerank)
+        build_s = time.perf_counter() - started
+        if not np.shares_memory(index.fingerprints, mapped):
+            raise RuntimeError("the index copied the memory-mapped fingerprints")
+        return {
+            "index": index,
+            "build_s": build_s,
+            "mib": memory_mib(index, in_memory=False),
+            **timed(index, queries, exact),
+        }
+    finally:
+        path.unlink()
 
 
 def timed(index, queries: np.ndarray, exact: np.ndarray) -> dict:
@@ -174,7 +200,8 @@ def main() -> None:
     reranked = (
         f" Re-ranked as the product does: each backend searches the first {searched} values and its "
         f"{rerank.shortlist} nearest are ranked again over all {session0.shape[1]} (`locnet.index.Rerank`); memory is "
-        "the searched part serialized plus the whole fingerprints; recall@1 here is the share of queries answered by "
+        "the searched part serialized plus the whole fingerprints (memory-mapped: without them, left in the file and read "
+        "through the page cache); recall@1 here is the share of queries answered by "
         "the keyframe that the exact shortlist (faiss IndexFlatL2 on the searched values) gives after the same re-rank."
         if rerank
         else ""
@@ -212,6 +239,11 @@ def main() -> None:
                 **hnsw,
                 **timed(hnsw["index"], queries, exact),
             }
+        del hnsw
+        if rerank is not None:
+            rows[f"hnsw (efSearch {efs}) over fingerprints.npy memory-mapped, as a loaded map"] = measure_memory_mapped(
+                data, rerank, queries, exact
+            )
         baseline = rows["kdtree (scipy cKDTree)"]["median_us"]
         for name, row in rows.items():
             section.add(
@@ -220,7 +252,7 @@ def main() -> None:
                 f"{os.getloadavg()[0]:.1f}",
             )  # fmt: skip
             print(" | ".join(section.rows[-1]), flush=True)
-        del rows, hnsw, flat, data
+        del rows, flat, data
     header = f"# Fingerprint index at fleet scale\n\n{load_average()} at the end; {os.cpu_count()} cores."
     write_report(out, header, [section])
     print(f"\n{section.markdown()}\n\nwritten to {out}")
