@@ -99,11 +99,14 @@ def distances_to(query: np.ndarray, descriptors: np.ndarray) -> np.ndarray:
     # Candidates in chunks whose temporaries stay under glibc's default 128 KiB mmap threshold: a larger array is
     # mapped afresh on each call and its pages faulted in, which made a shortlist of 50 about twice as slow.
     chunk = max(1, _MMAP_THRESHOLD_BYTES // (rings * (sectors // 2 + 1) * np.dtype(np.complex64).itemsize))
+    spectrum, occupied = np.conj(spectrum), np.conj(occupied)
     out = np.empty(len(descriptors), np.float32)
     for s in range(0, len(descriptors), chunk):
         spectra, occupancies = _spectra(descriptors[s : s + chunk], np.float32)
-        similarity = np.fft.irfft((np.conj(spectrum) * spectra).sum(axis=1), n=sectors, axis=-1)
-        both = np.fft.irfft(np.conj(occupied) * occupancies, n=sectors, axis=-1)
+        spectra *= spectrum
+        occupancies *= occupied
+        similarity = np.fft.irfft(spectra.sum(axis=1), n=sectors, axis=-1)
+        both = np.fft.irfft(occupancies, n=sectors, axis=-1)
         out[s : s + len(spectra)] = 1.0 - (similarity / np.maximum(np.rint(both), 1.0)).max(axis=1)
     return out
 
@@ -114,9 +117,10 @@ _MMAP_THRESHOLD_BYTES = 128 * 1024
 def _spectra(descriptors: np.ndarray, dtype=np.float64) -> tuple[np.ndarray, np.ndarray]:
     """Per descriptor: the DFT over the sectors of its unit columns, and of its occupied-column indicator."""
     descriptors = np.asarray(descriptors, dtype=dtype)
-    norms = np.linalg.norm(descriptors, axis=1, keepdims=True)  # per column
-    unit = np.divide(descriptors, norms, out=np.zeros_like(descriptors), where=norms > 0)
-    return np.fft.rfft(unit, axis=-1), np.fft.rfft((norms[:, 0] > 0).astype(dtype), axis=-1)
+    norms = np.sqrt(np.einsum("nrs,nrs->ns", descriptors, descriptors))  # per column
+    occupied = norms > 0
+    unit = descriptors / np.where(occupied, norms, 1.0)[:, None, :]  # an empty column stays 0
+    return np.fft.rfft(unit, axis=-1), np.fft.rfft(occupied.astype(dtype), axis=-1)
 
 
 def _shift_similarities(descriptors: np.ndarray, i: np.ndarray, j: np.ndarray, chunk: int = 20000):
