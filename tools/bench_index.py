@@ -11,7 +11,13 @@ pose. Queries, one at a time as the relocalizer asks: session 1's real fingerpri
 places up to ``--queries``. recall@1: the share of queries whose nearest keyframe is the exact one (faiss IndexFlatL2);
 memory: the index object serialized, its data included. Ratios are to the kd-tree in the same run.
 
-    .venv/bin/python tools/bench_index.py                      # 1e4 to 1e6; ~20 min at load 10 on 2 cores
+A re-ranked fingerprint (``locnet++rerank``, the default) is indexed as the product does: the backend searches its
+LocNet++ values and ranks the shortlist again with the Scan Context grid (``FleetFingerprints`` says how grids are
+drawn); its recall@1 compares with the exact shortlist re-ranked, and one more row builds the hnsw index over a
+memory-mapped ``fingerprints.npy``, as ``relocalize`` does on a loaded map (a temporary file of the whole map in
+tools/output/bench_logs: 4.6 GiB at 1e6).
+
+    .venv/bin/python tools/bench_index.py                      # 1e4 to 1e6 (1e4, 1e5, 1e6: 5 min at load 1.7)
     .venv/bin/python tools/bench_index.py --sizes 1e4,1e5 --queries 1000
     .venv/bin/python tools/bench_index.py --sizes 1e4,1e6 --method locnet++sc --out tools/output/bench_index_locnet++sc.md
 """
