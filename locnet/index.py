@@ -4,8 +4,8 @@ Backends:
   kdtree  scipy cKDTree, exact (the default; no extra dependency)
   faiss   faiss IndexFlatL2, exact brute force
   hnsw    faiss IndexHNSWFlat, approximate: a graph search, for maps of very many keyframes
-  auto    with faiss installed: hnsw from ``AUTO_HNSW_MIN`` fingerprints on, below that faiss for fingerprints of more
-          than ``AUTO_EXACT_FAISS_DIM`` values; else kdtree
+  auto    with faiss installed: hnsw from ``AUTO_HNSW_MIN`` fingerprints on (``AUTO_HNSW_MIN_RERANKED`` for a re-ranked
+          index), below that faiss for fingerprints of more than ``AUTO_EXACT_FAISS_DIM`` values; else kdtree
 
 faiss is the ``faiss`` extra: pip install 'locnet-slam[faiss]'.
 
@@ -26,6 +26,10 @@ FAISS_HINT = "pip install 'locnet-slam[faiss]'"
 # ``auto`` picks hnsw from this map size on: below it the exact kd-tree answers within a millisecond and builds
 # far faster than the graph (tools/bench_index.py).
 AUTO_HNSW_MIN = 200_000
+# ... and from this size for a re-ranked index, whose backend fetches a shortlist of 50: the kd-tree's search for
+# them took ~0.3 ms at 1e4 keyframes and 7.8 ms at 1e5, hnsw's ~0.05 ms at both (locnet++rerank,
+# tools/bench_index.py). Measured at those two sizes only: the millisecond lies between them.
+AUTO_HNSW_MIN_RERANKED = 20_000
 # ... and below it, exact faiss for long fingerprints: a kd-tree degrades towards a scan of every point as the
 # dimension grows (locnet++sc's 192 values at 1e4 keyframes: 4.6 ms a query, exact faiss 0.32 ms; LocNet++'s 32:
 # 0.07 ms both; tools/bench_index.py). Measured at those two lengths only: the limit lies between them.
@@ -92,7 +96,7 @@ class FingerprintIndex:
         if backend == "auto":
             backend = "kdtree"
             if faiss_available():
-                if len(self._searched) >= AUTO_HNSW_MIN:
+                if len(self._searched) >= (AUTO_HNSW_MIN if rerank is None else AUTO_HNSW_MIN_RERANKED):
                     backend = "hnsw"
                 elif self._searched.shape[1] > AUTO_EXACT_FAISS_DIM:
                     backend = "faiss"

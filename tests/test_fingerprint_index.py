@@ -8,7 +8,7 @@ import pytest
 from pydantic import ValidationError
 
 from locnet import index as fingerprint_index
-from locnet.index import FingerprintIndex
+from locnet.index import FingerprintIndex, Rerank
 from slam.config import load_config
 
 
@@ -56,6 +56,13 @@ def test_auto_picks_hnsw_for_large_maps_only(monkeypatch):
     monkeypatch.setattr(fingerprint_index, "AUTO_HNSW_MIN", len(data))
     assert FingerprintIndex(data, "auto").backend == "hnsw"
     assert FingerprintIndex(data[:-1], "auto").backend == "kdtree"
+    # a re-ranked index fetches a shortlist, which the kd-tree finds slowly in large maps: hnsw from a smaller size
+    rerank = Rerank(index_dims=4, shortlist=50, distance=lambda q, c: np.linalg.norm(c - q, axis=1))
+    monkeypatch.setattr(fingerprint_index, "AUTO_HNSW_MIN", 10 * len(data))
+    monkeypatch.setattr(fingerprint_index, "AUTO_HNSW_MIN_RERANKED", len(data))
+    assert FingerprintIndex(data, "auto", rerank=rerank).backend == "hnsw"
+    assert FingerprintIndex(data, "auto").backend == "kdtree"
+    assert FingerprintIndex(data[:-1], "auto", rerank=rerank).backend == "kdtree"
 
 
 def test_auto_searches_long_fingerprints_with_exact_faiss():
