@@ -68,6 +68,7 @@ def test_overlapping_submaps_make_one_voxelized_target_that_still_tracks(kitti_s
     step = tracker.track(transform_points(inv(truth), kitti_scan), se2_to_se3(0.9, 0.0, 0.0))  # 0.4 m, 2 deg off
     t, r = pose_error(truth, step.pose)
     assert step.ok and t < 0.05 and np.degrees(r) < 0.2
+    assert "_global_map" not in vars(registration)  # tracking with submaps never builds the global cloud's normals
 
 
 def test_the_tracking_target_is_rebuilt_only_when_its_nearer_keyframes_are_left_behind(kitti_scan):
@@ -108,7 +109,7 @@ def test_heading_search_accepts_a_clear_answer_in_a_changed_scene(kitti_scan, re
     assert found is not None
     t, r = pose_error(truth, found.pose)
     assert t < 0.1 and np.degrees(r) < 0.3
-    strict = MapRegistration(np.asarray(registration.cloud.points), RelocConfig(heading_min_fitness=0.6))
+    strict = MapRegistration(registration._map_cloud, RelocConfig(heading_min_fitness=0.6))
     assert strict.find_heading(query, lambda yaw: se2_to_se3(0.0, 0.0, yaw)) is None
 
 

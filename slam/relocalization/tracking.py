@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import open3d as o3d
@@ -58,8 +59,7 @@ class MapRegistration:
         if len(map_cloud) == 0:
             raise ValueError("the prior map's cloud is empty")
         self.config = config
-        self.cloud = cloud_with_normals(map_cloud, 3.0 * config.icp_voxel)
-        self._tree_xy = cKDTree(np.asarray(map_cloud)[:, :2])
+        self._map_cloud = map_cloud
         use_submaps = submap is not None and keyframe_poses is not None and config.local_map_keyframes > 0
         self.keyframe_poses = keyframe_poses if use_submaps else None
         self._submap = submap
@@ -68,10 +68,17 @@ class MapRegistration:
         self._target: tuple[tuple[int, ...], o3d.geometry.PointCloud] | None = None
         self._structure_tree: tuple[tuple[int, ...], cKDTree] | None = None  # (submaps of the target, tree)
 
+    @cached_property
+    def _global_map(self) -> tuple[o3d.geometry.PointCloud, cKDTree]:
+        """The global cloud with normals and its xy kd-tree: only tracking without submaps reads them, and they grow
+        with the map (a 3-session town map: 2.9 s and 39 MiB), so they are built on first use."""
+        cloud = np.asarray(self._map_cloud)
+        return cloud_with_normals(cloud, 3.0 * self.config.icp_voxel), cKDTree(cloud[:, :2])
+
     def local_map(self, center_xy: np.ndarray) -> o3d.geometry.PointCloud:
         if self._keyframe_xy is None:
-            indices = self._tree_xy.query_ball_point(center_xy, self.config.local_map_radius)
-            return self.cloud.select_by_index(indices)
+            cloud, tree_xy = self._global_map
+            return cloud.select_by_index(tree_xy.query_ball_point(center_xy, self.config.local_map_radius))
         k = min(self.config.local_map_keyframes, self._keyframe_xy.n)
         _, nearest = self._keyframe_xy.query(center_xy, k=k)
         nearest = np.atleast_1d(nearest).tolist()
