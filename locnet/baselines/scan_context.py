@@ -90,6 +90,9 @@ def yaw_between(query: np.ndarray, match: np.ndarray) -> float:
     return float(np.argmax(mean_cos[0]) * 2 * np.pi / np.shape(query)[-1])
 
 
+_MMAP_THRESHOLD_BYTES = 128 * 1024  # glibc's default M_MMAP_THRESHOLD
+
+
 def distances_to(query: np.ndarray, descriptors: np.ndarray) -> np.ndarray:
     """Column-shift distance of one descriptor (rings, sectors) to each of (n, rings, sectors): ``pair_distances``
     of the pairs (query, each), without gathering the query's spectrum once per pair (a re-ranked shortlist). In
@@ -110,9 +113,6 @@ def distances_to(query: np.ndarray, descriptors: np.ndarray) -> np.ndarray:
         both = np.fft.irfft(occupancies, n=sectors, axis=-1)
         out[s : s + len(spectra)] = 1.0 - (similarity / np.maximum(np.rint(both), 1.0)).max(axis=1)
     return out
-
-
-_MMAP_THRESHOLD_BYTES = 128 * 1024
 
 
 def _spectra(descriptors: np.ndarray, dtype=np.float64) -> tuple[np.ndarray, np.ndarray]:
