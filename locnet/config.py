@@ -20,7 +20,10 @@ class RepresentationConfig(Section):
     d_min: float = Field(0.01, description="lower edge of the range of 2D distances between consecutive points (m)")
     d_max: float = Field(0.41, description="upper edge of that range, exclusive (m)")
     z_min: float = Field(-3.0, description="points below this height in the sensor frame are dropped (m)")
-    rings: int = Field(64, description="N: rows of the image; the rows of rings a scan lacks stay zero")
+    rings: int = Field(
+        64,
+        description="N: rows of the image, ring 0 (the top beam) first; rows a scan lacks stay zero, rings >= N are dropped",
+    )
 
 
 class ModelConfig(Section):
