@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import mmap
 import os
 import pickle
 import time
@@ -137,10 +138,11 @@ def memory_mib(index, in_memory: bool = True) -> float:
     return (held + (index.fingerprints.nbytes if in_memory else 0)) / 2**20
 
 
-def measure_memory_mapped(data: np.ndarray, rerank, queries: np.ndarray, exact: np.ndarray) -> dict:
+def measure_memory_mapped(data: np.ndarray, rerank, queries: np.ndarray, exact: np.ndarray) -> tuple[dict, dict]:
     """The hnsw index as ``relocalize`` builds it over a loaded map: on ``fingerprints.npy`` memory-mapped
-    (``slam.map_io``). Memory: what it holds besides the file, serialized; the grids stay in the file, read through
-    the page cache (the file was just written: queries read it warm)."""
+    (``slam.map_io``). Memory: what it holds besides the file, serialized; the grids stay in the file. Timed twice:
+    warm (the file was just written, so it is in the page cache), then cold (its pages dropped from this process
+    and from the page cache: each query's grids come from the disk)."""
     path = LOGS / "bench_index_fingerprints.npy"
     np.save(path, data)
     try:
@@ -151,12 +153,14 @@ def measure_memory_mapped(data: np.ndarray, rerank, queries: np.ndarray, exact: 
         build_s = time.perf_counter() - started
         if not np.shares_memory(index.fingerprints, mapped):
             raise RuntimeError("the index copied the memory-mapped fingerprints")
-        return {
-            "index": index,
-            "build_s": build_s,
-            "mib": memory_mib(index, in_memory=False),
-            **timed(index, queries, exact),
-        }
+        built = {"index": index, "build_s": build_s, "mib": memory_mib(index, in_memory=False)}
+        warm = built | timed(index, queries, exact)
+        # The kernel keeps a page in the cache while a process maps it: unmap them here first (numpy keeps the
+        # mapping as ``_mmap``), then drop the file's pages from the cache.
+        mapped._mmap.madvise(mmap.MADV_DONTNEED)
+        with path.open("rb") as handle:
+            os.posix_fadvise(handle.fileno(), 0, 0, os.POSIX_FADV_DONTNEED)
+        return warm, built | timed(index, queries, exact)
     finally:
         path.unlink()
 
@@ -247,9 +251,9 @@ def main() -> None:
             }
         del hnsw
         if rerank is not None:
-            rows[f"hnsw (efSearch {efs}) over fingerprints.npy memory-mapped, as a loaded map"] = measure_memory_mapped(
-                data, rerank, queries, exact
-            )
+            warm, cold = measure_memory_mapped(data, rerank, queries, exact)
+            rows[f"hnsw (efSearch {efs}) over fingerprints.npy memory-mapped, as a loaded map, page cache warm"] = warm
+            rows["... the same, page cache cold (each query's grids read from the disk)"] = cold
         baseline = rows["kdtree (scipy cKDTree)"]["median_us"]
         for name, row in rows.items():
             section.add(
