@@ -46,6 +46,7 @@ from slam.fingerprints import load_fingerprinter
 
 OUTPUT = Path(__file__).resolve().parent / "output"
 LOGS = OUTPUT / "bench_logs"
+DRAW_CHUNK = 100_000  # keyframes drawn at a time: bounds the float64 temporaries at 1e6 keyframes of 1232 values
 
 
 def real_fingerprints(route: str, frames: str, method: str, config) -> tuple[np.ndarray, np.ndarray, Fingerprinter]:
@@ -84,10 +85,10 @@ class FleetFingerprints:
         self.grid_noise = (session1[:, self.head :] - session0[:, self.head :]).std(axis=0).astype(np.float32)
         self.places = session0.astype(np.float32)
 
-    def revisits(self, places: np.ndarray, chunk: int = 100_000) -> np.ndarray:
+    def revisits(self, places: np.ndarray) -> np.ndarray:
         out = np.empty(places.shape, np.float32)
-        for s in range(0, len(places), chunk):
-            rows = places[s : s + chunk]
+        for s in range(0, len(places), DRAW_CHUNK):
+            rows = places[s : s + DRAW_CHUNK]
             change = self.rng.multivariate_normal(np.zeros(self.head), self.revisit_cov, len(rows))
             out[s : s + len(rows), : self.head] = rows[:, : self.head] + change
             if self.head < places.shape[1]:
@@ -103,8 +104,8 @@ class FleetFingerprints:
         if self.head < self.real.shape[1]:
             grids = self.real[:, self.head :].astype(np.float32).reshape(len(self.real), sc.RINGS, sc.SECTORS)
             ring = np.arange(sc.RINGS)
-            for s in range(0, len(drawn), 100_000):
-                rows = len(drawn[s : s + 100_000])
+            for s in range(0, len(drawn), DRAW_CHUNK):
+                rows = len(drawn[s : s + DRAW_CHUNK])
                 source = self.rng.integers(0, len(grids), (rows, sc.RINGS))
                 shift = self.rng.integers(0, sc.SECTORS, (rows, sc.RINGS))
                 sector = (np.arange(sc.SECTORS) + shift[..., None]) % sc.SECTORS
