@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class Section(BaseModel):
@@ -22,8 +22,26 @@ class RepresentationConfig(Section):
     z_min: float = Field(-3.0, description="points below this height in the sensor frame are dropped (m)")
     rings: int = Field(
         64,
-        description="N: rows of the image, ring 0 (the top beam) first; rows a scan lacks stay zero, rings >= N are dropped",
+        description="N: rows of the image, the top first; with ring_rows=beam rows a scan lacks stay zero and rings >= N are dropped",
     )
+    ring_rows: Literal["beam", "elevation"] = Field(
+        "beam",
+        description="beam: row k is ring k, ring 0 the top beam (the paper); elevation: the rows span elevation_top_deg"
+        " to elevation_bottom_deg in equal steps and each ring goes to the row of its mean elevation, so that every"
+        " sensor's rings land on the rows of their angle (rings sharing a row are pooled; an empty row takes the"
+        " nearest ring within elevation_fill_deg)",
+    )
+    elevation_top_deg: float = Field(15.0, description="ring_rows=elevation: upper edge of the top row (deg)")
+    elevation_bottom_deg: float = Field(-25.0, description="ring_rows=elevation: lower edge of the bottom row (deg)")
+    elevation_fill_deg: float = Field(
+        1.5, description="ring_rows=elevation: an empty row takes the nearest ring within this angle of its centre"
+    )
+
+    @model_validator(mode="after")
+    def _elevation_span(self):
+        if self.elevation_top_deg <= self.elevation_bottom_deg:
+            raise ValueError("elevation_top_deg must be above elevation_bottom_deg")
+        return self
 
 
 class ModelConfig(Section):

@@ -9,12 +9,16 @@ paper's protocol on simulated drives with these.
 
 from __future__ import annotations
 
+import hashlib
+import json
+
 import numpy as np
 
 from locnet.baselines import scan_context as sc
 from locnet.baselines.esf import esf
 from locnet.baselines.fast_histogram import fast_histogram
 from locnet.baselines.spin_image import spin_image
+from locnet.config import RepresentationConfig
 from locnet.inference import Fingerprinter, LocNetFingerprinter, LocNetPPFingerprinter
 from locnet.metrics import PRCurve, candidate_pairs, pair_curve
 
@@ -23,13 +27,30 @@ LABELS = {"locnet": "LocNet", "locnet++": "LocNet++", "locnet++sc": "LocNet++ + 
           "spin-image": "Spin Image", "esf": "ESF"}  # fmt: skip
 
 
-def fingerprints_of(fingerprinter: Fingerprinter, method: str, descriptors: dict) -> np.ndarray:
-    """Descriptors the method compares: LocNet runs its network on the cached images, LocNet++ on the images and
-    the Scan Context grids; Scan Context keeps the grid."""
+def image_key(representation: RepresentationConfig) -> str:
+    """The descriptor column of the ring-histogram images made with ``representation``: LocNet and LocNet++
+    weights may each have their own (e.g. rows by beam or by elevation)."""
+    settings = json.dumps(representation.model_dump(), sort_keys=True)
+    return f"rings-{hashlib.sha1(settings.encode()).hexdigest()[:12]}"
+
+
+def descriptor_keys(fingerprinter: Fingerprinter, method: str) -> set[str]:
+    """The descriptor columns ``fingerprints_of`` reads for the method."""
     if isinstance(fingerprinter, LocNetPPFingerprinter):
-        return fingerprinter.batch_representations(descriptors["locnet"], descriptors["scan-context"])
+        return {image_key(fingerprinter.representation), "scan-context"}
     if isinstance(fingerprinter, LocNetFingerprinter):
-        return fingerprinter.batch_representations(descriptors["locnet"])
+        return {image_key(fingerprinter.representation)}
+    return {method}
+
+
+def fingerprints_of(fingerprinter: Fingerprinter, method: str, descriptors: dict) -> np.ndarray:
+    """Descriptors the method compares: LocNet runs its network on the cached images of its representation,
+    LocNet++ on those and the Scan Context grids; Scan Context keeps the grid."""
+    if isinstance(fingerprinter, LocNetPPFingerprinter):
+        images = descriptors[image_key(fingerprinter.representation)]
+        return fingerprinter.batch_representations(images, descriptors["scan-context"])
+    if isinstance(fingerprinter, LocNetFingerprinter):
+        return fingerprinter.batch_representations(descriptors[image_key(fingerprinter.representation)])
     return descriptors[method]
 
 
@@ -42,9 +63,7 @@ def within_drive_curves(fingerprinter: Fingerprinter, method: str, data: dict, d
 
 def cross_session_distances(fingerprinter, method, map_data, query_data) -> np.ndarray:
     """(queries, map) descriptor distances and (queries, map) metric distances."""
-    both = {
-        k: np.concatenate([map_data[k], query_data[k]]) for k in {"locnet", "scan-context", method} if k in map_data
-    }
+    both = {k: np.concatenate([map_data[k], query_data[k]]) for k in descriptor_keys(fingerprinter, method)}
     descriptors = fingerprints_of(fingerprinter, method, both)
     n_map, n_query = len(map_data["stamps"]), len(query_data["stamps"])
     q, m = np.meshgrid(np.arange(n_query), np.arange(n_map), indexing="ij")

@@ -5,6 +5,10 @@ Per ring, the 2D (x, y) distances between azimuth-consecutive points are binned 
 N x b float32 image. The ring is closed (its first point pairs with its last), so every point contributes one
 distance and the histogram does not depend on where the azimuth sort starts: a yaw rotation of the scan
 leaves the image unchanged up to the per-point azimuth jitter of the sensor.
+
+Rows are rings as the paper has them (``ring_rows="beam"``: row k is ring k), or elevation bins
+(``ring_rows="elevation"``): each ring goes to the row of its mean elevation in the scan, so that a VLP-16's 16
+rings spread over the rows an HDL-64's rings of the same angles fill, instead of filling the top 16 rows.
 """
 
 from __future__ import annotations
@@ -32,36 +36,80 @@ def ring_histograms(
     # float32 halves the memory traffic; its resolution at 100 m (~8 um) is far below the 5 mm buckets.
     # The z threshold in the points' own type, as NumPy compares an array with a Python float.
     z_min = points.dtype.type(config.z_min) if np.issubdtype(points.dtype, np.floating) else float(config.z_min)
-    x, y, keys, rings = _sort_keys(points, ring, z_min, config.rings)
+    by_elevation = config.ring_rows == "elevation"
+    # By elevation every ring of the scan counts (an OS1-128's 128 as well); by beam, rings >= N are dropped.
+    n_rings = int(ring.max(initial=-1)) + 1 if by_elevation else config.rings
+    if n_rings > MAX_RINGS:
+        raise InputError(f"ring ids up to {n_rings - 1}; at most {MAX_RINGS - 1} are supported")
+    x, y, keys, rings, slopes = _sort_keys(points, ring, z_min, n_rings, by_elevation)
     # Sort by (ring, azimuth): the pseudo-azimuth spans [0, 4), so rings spaced by 8 never interleave. Loaders
     # deliver points in scan order (rings in turn, azimuth monotonic within each), and NumPy's stable sort
     # (timsort) exploits those runs: ~10x cheaper than on shuffled points.
     order = np.argsort(keys, kind="stable")
     scale = np.float32(config.buckets / (config.d_max - config.d_min))
-    return _histograms(x, y, rings, order, config.rings, config.buckets, np.float32(config.d_min), scale)
+    counts, sizes = _histograms(x, y, rings, order, n_rings, config.buckets, np.float32(config.d_min), scale)
+    if by_elevation:
+        return _rows_by_elevation(counts, sizes, slopes, config)
+    return (counts / np.maximum(sizes, 1)[:, None]).astype(np.float32)
+
+
+MAX_RINGS = 32767  # the ring ids are held as int16
+
+
+def _rows_by_elevation(counts: np.ndarray, sizes: np.ndarray, slopes: np.ndarray, config: RepresentationConfig):
+    """The rings' histograms on rows of equal elevation steps: a ring's mean elevation (from its points' mean
+    z / horizontal range) picks its row, rings sharing a row are pooled, and a row no ring falls in takes the
+    nearest ring within ``elevation_fill_deg`` of its centre, so that a sparse sensor's rows have no gaps."""
+    rows = config.rings
+    image = np.zeros((rows, config.buckets), np.float32)
+    present = np.flatnonzero(sizes)
+    if present.size == 0:
+        return image
+    top = config.elevation_top_deg
+    step = (top - config.elevation_bottom_deg) / rows
+    elevation = np.degrees(np.arctan(slopes[present] / sizes[present]))
+    row = np.floor((top - elevation) / step).astype(np.int64)
+    inside = (row >= 0) & (row < rows)
+    pooled, pooled_sizes = np.zeros((rows, config.buckets)), np.zeros(rows)
+    np.add.at(pooled, row[inside], counts[present[inside]])
+    np.add.at(pooled_sizes, row[inside], sizes[present[inside]])
+    filled = pooled_sizes > 0
+    image[filled] = pooled[filled] / pooled_sizes[filled, None]
+    gap = np.abs(top - (np.arange(rows) + 0.5) * step - elevation[:, None])  # (present rings, rows)
+    nearest = present[gap.argmin(axis=0)]
+    fill = ~filled & (gap.min(axis=0) <= config.elevation_fill_deg)
+    image[fill] = counts[nearest[fill]] / sizes[nearest[fill], None]
+    return image
 
 
 @numba.njit(cache=True)
-def _sort_keys(points, ring, z_min, n_rings):
+def _sort_keys(points, ring, z_min, n_rings, with_slopes):
     """Per point: x, y (float32), the sort key ring * 8 + pseudo-azimuth, and the ring, where dropped points (below
-    ``z_min``, or a ring outside the image) go to the discard ring ``n_rings``."""
+    ``z_min``, or a ring outside the image) go to the discard ring ``n_rings``; with ``with_slopes`` also each
+    ring's sum of z / horizontal range over its kept points (the tangent of their elevation)."""
     m = len(points)
     x, y = np.empty(m, np.float32), np.empty(m, np.float32)
     keys, rings = np.empty(m, np.float64), np.empty(m, np.int16)  # int16: less memory traffic; rings < 32768
+    slopes = np.zeros(n_rings + 1)
     for i in range(m):
         r = np.int64(ring[i])
         if not (points[i, 2] >= z_min and 0 <= r < n_rings):
             r = n_rings
         x[i], y[i], rings[i] = np.float32(points[i, 0]), np.float32(points[i, 1]), r
         keys[i] = r * 8.0 + diamond(x[i], y[i])
-    return x, y, keys, rings
+        if with_slopes:
+            horizontal = np.sqrt(np.float64(points[i, 0]) ** 2 + np.float64(points[i, 1]) ** 2)
+            if horizontal > 0:
+                slopes[r] += points[i, 2] / horizontal
+    return x, y, keys, rings, slopes[:n_rings]
 
 
 @numba.njit(cache=True)
 def _histograms(x, y, rings, order, n_rings, buckets, d_min, scale):
     """Each ring's closed chain of azimuth-consecutive points (its first point pairs with its last): the 2D
-    distances binned into ``buckets`` over [d_min, d_min + buckets / scale), normalised by the ring's point count.
-    ``order`` sorts the points by ring, then azimuth; the discard ring ``n_rings`` comes last."""
+    distances binned into ``buckets`` over [d_min, d_min + buckets / scale), as counts (n_rings, buckets), and
+    each ring's point count (n_rings,), distances outside the buckets included. ``order`` sorts the points by
+    ring, then azimuth; the discard ring ``n_rings`` comes last."""
     sizes = np.zeros((4, n_rings + 1), np.int64)  # four interleaved counts: no chain of increments of one cell
     for k in range(len(rings)):
         sizes[k & 3, rings[k]] += 1
@@ -87,8 +135,4 @@ def _histograms(x, y, rings, order, n_rings, buckets, d_min, scale):
                 counts[row + np.int64(bucket)] += 1
                 previous_x, previous_y = point_x, point_y
         start = end
-    image = np.empty((n_rings, buckets), np.float32)
-    for r in range(n_rings):
-        for b in range(buckets):
-            image[r, b] = counts[r * width + b + 1] / max(sizes[r], 1)
-    return image
+    return counts.reshape(n_rings, width)[:, 1:-1].copy(), sizes[:n_rings].copy()

@@ -415,6 +415,11 @@ class EvalConfig(Section):
         ["locnet++", "locnet++sc", "locnet++rerank", "locnet", "fast-histogram", "scan-context", "spin-image", "esf"],
         description="fingerprint methods compared",
     )
+    sensors: list[str] = Field(
+        ["hdl64", "vlp16"],
+        min_length=1,
+        description="sensors of the within-drive columns of Table II, each on every sequence; Table I is the first's",
+    )
     cross_session_sensor: str = Field(
         "vlp16", description="sensor of the cross-session setting (map: session 0, queries: session 1)"
     )

@@ -1,18 +1,20 @@
 """The paper's place-recognition evaluation (Sec. IV-B, IV-C) on simulated scans along real KITTI trajectories.
 
 Protocol (documented choices):
-- Drives: the simulator's worlds around the real KITTI ground-truth trajectories 00/02/05/06/08 (HDL-64,
-  session 0, world seed ``eval.seed``), every ``eval.frame_step``-th scan. Training used other worlds.
+- Drives: the simulator's worlds around the real KITTI ground-truth trajectories 00/02/05/06/08 (each sensor of
+  ``eval.sensors``: HDL-64, then VLP-16; session 0, world seed ``eval.seed``), every ``eval.frame_step``-th scan.
+  Training used other worlds.
 - World families (``eval.worlds``): every table is computed on the training family (``town``: the generator
   the weights were trained and the defaults tuned on, other seeds) and on the held-out family (``heldout``:
   a differently built world that no training or tuning run touches); the gap between the two is reported. The routes
   keep KITTI's x, y and heading; heights agree at revisits and the sensor sits level on the simulated road
   (``slam.sim.routes``): with KITTI's raw heights and attitude, revisits of 02 and 08 saw different worlds.
-- Table I/II: exhaustive matching of all scan pairs of one drive except those closer in time than
+- Table I (the first sensor's 00) / II: exhaustive matching of all scan pairs of one drive except those closer in time than
   ``eval.exclude_window_s``; a pair is a true match when the poses are within p metres; a pair is predicted a
   match when D_W <= tau; F1max over all tau. Scan Context uses its own column-shift distance, the other
-  methods the Euclidean distance of their fingerprints. LocNet++ reads the cached ring histograms and Scan
-  Context grids, so it needs no simulation of its own.
+  methods the Euclidean distance of their fingerprints. The learned methods read the cached ring histograms (of
+  the representation their weights were trained on) and Scan Context grids, so they need no simulation of their
+  own.
 - YQ21-like column: map = session 0, queries = session 1 of trajectory 00 with ``eval.cross_session_sensor``
   (VLP-16); all query x map pairs are compared (different drives: no time window).
 - Fig. 4: map = session 0, queries = session 1 of 00 (HDL-64). A query is localized when its nearest map
@@ -36,10 +38,11 @@ from locnet.evaluate import (
     HANDCRAFTED,
     LABELS,
     cross_session_distances,
+    image_key,
     localization_probability,
     within_drive_curves,
 )
-from locnet.inference import load_fingerprinter
+from locnet.inference import LocNetFingerprinter, load_fingerprinter
 from locnet.metrics import precision_recall
 from slam.fingerprints import frame_representation
 from slam.representation_cache import DEFAULT_CACHE
@@ -62,30 +65,34 @@ class Drive:
         return f"{self.route}-{self.sensor}-s{self.session}-seed{self.seed}-step{self.step}{family}"
 
 
-def drive_descriptors(drive: Drive, representation: RepresentationConfig, cache_dir: Path,
+def drive_descriptors(drive: Drive, representations: list[RepresentationConfig], cache_dir: Path,
                       on_scan: Callable[[int, int], None] | None = None) -> dict:  # fmt: skip
-    """Simulate ``drive`` once and cache, per scan, the LocNet image, every baseline descriptor and the pose."""
+    """Simulate ``drive`` once and cache, per scan, the pose, every baseline descriptor and the ring-histogram
+    image of each of ``representations`` (column ``image_key``). A representation the cache lacks is added by
+    simulating the drive again: the simulator gives the same scans."""
     route = load_route(drive.route)
     # The route's poses are part of the key: a corrected trajectory must not reuse scans of the old one.
-    key = hashlib.sha1(
-        json.dumps([drive.name, SIM_VERSION, representation.model_dump()]).encode() + route.poses.tobytes()
-    )
+    key = hashlib.sha1(json.dumps([drive.name, SIM_VERSION]).encode() + route.poses.tobytes())
     path = Path(cache_dir) / "eval" / f"{drive.name}-{key.hexdigest()[:12]}.npz"
-    if path.is_file():
-        return dict(np.load(path))
+    cached = dict(np.load(path)) if path.is_file() else {}
+    missing = {image_key(r): r for r in representations if image_key(r) not in cached}
+    if cached and not missing:
+        return cached
     simulator = DriveSimulator(route.poses, drive.sensor, drive.session, drive.seed, route.stamps, world=drive.world)
     indices = np.arange(0, len(route), drive.step)
-    columns: dict[str, list] = {"locnet": [], **{m: [] for m in HANDCRAFTED}}
+    describers = {} if cached else HANDCRAFTED
+    columns: dict[str, list] = {k: [] for k in [*missing, *describers]}
     for k, index in enumerate(indices):
         frame = simulator.scan(int(index))
-        columns["locnet"].append(frame_representation(frame, representation))
-        for method, describe in HANDCRAFTED.items():
+        for column, representation in missing.items():
+            columns[column].append(frame_representation(frame, representation))
+        for method, describe in describers.items():
             columns[method].append(describe(frame.points))
         if on_scan:
             on_scan(k + 1, len(indices))
-    out = {m: np.stack(v) for m, v in columns.items()}
-    out["positions"] = simulator.poses[indices, :3, 3]
-    out["stamps"] = simulator.stamps[indices]
+    out = cached | {m: np.stack(v) for m, v in columns.items()}
+    out.setdefault("positions", simulator.poses[indices, :3, 3])
+    out.setdefault("stamps", simulator.stamps[indices])
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(path.stem + ".partial.npz")
     np.savez_compressed(partial, **out)
@@ -116,12 +123,17 @@ class Evaluation:
         self.fingerprinters = {
             m: load_fingerprinter(m, learned.get(m), config.train.threads) for m in self.eval.methods
         }
-        locnet = self.fingerprinters.get("locnet")
-        self.representation = locnet.representation if locnet else config.representation
+        # Each learned method reads the images of the representation its weights were trained on.
+        learned_representations = {
+            image_key(fp.representation): fp.representation
+            for fp in self.fingerprinters.values()
+            if isinstance(fp, LocNetFingerprinter)
+        }
+        self.representations = list(learned_representations.values())
 
     def drive(self, world: str, route: str, sensor: str = "hdl64", session: int = 0, on_scan=None) -> dict:
         return drive_descriptors(Drive(route, sensor, session, self.eval.seed, self.eval.frame_step, world),
-                                 self.representation, self.cache_dir, on_scan)  # fmt: skip
+                                 self.representations, self.cache_dir, on_scan)  # fmt: skip
 
     def run(self, on_stage: Callable[[str], Callable | None] = lambda name: None) -> dict[str, EvaluationResult]:
         """One result per world family of ``eval.worlds``, in that order."""
@@ -131,15 +143,19 @@ class Evaluation:
         e = self.eval
         three = 3.0
         result = EvaluationResult({}, {}, {}, {}, {})
-        for sequence in e.sequences:
-            data = self.drive(world, f"kitti{sequence}", on_scan=on_stage(f"simulate {world} kitti{sequence} hdl64 s0"))
-            result.scans[sequence] = len(data["stamps"])
-            for method, fp in self.fingerprinters.items():
-                curves = within_drive_curves(fp, method, data, sorted(set(e.distances) | {three}), e.exclude_window_s)
-                if sequence == "00":
-                    result.table1[method] = {p: curves[p].f1max for p in e.distances}
-                result.table2.setdefault(method, {})[f"Seq {sequence}"] = curves[three].f1max
-                result.curves[(f"Seq {sequence}", method)] = curves[three]
+        for sensor in e.sensors:
+            for sequence in e.sequences:
+                column = within_drive_column(sequence, sensor, e)
+                data = self.drive(world, f"kitti{sequence}", sensor,
+                                  on_scan=on_stage(f"simulate {world} kitti{sequence} {sensor} s0"))  # fmt: skip
+                result.scans[column] = len(data["stamps"])
+                for method, fp in self.fingerprinters.items():
+                    distances = sorted(set(e.distances) | {three})
+                    curves = within_drive_curves(fp, method, data, distances, e.exclude_window_s)
+                    if sequence == "00" and sensor == e.sensors[0]:
+                        result.table1[method] = {p: curves[p].f1max for p in e.distances}
+                    result.table2.setdefault(method, {})[column] = curves[three].f1max
+                    result.curves[(column, method)] = curves[three]
         if "00" in e.sequences:
             self._cross_session(world, result, on_stage)
         return result
@@ -165,6 +181,11 @@ class Evaluation:
                     )
 
 
+def within_drive_column(sequence: str, sensor: str, e) -> str:
+    """Table II's column of one drive: "Seq 00" for the first of ``eval.sensors``, "Seq 00 vlp16" for the others."""
+    return f"Seq {sequence}" if sensor == e.sensors[0] else f"Seq {sequence} {sensor}"
+
+
 def markdown_table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
@@ -176,7 +197,7 @@ FAMILY_TITLES = {
 }
 
 
-def _family_tables(result: EvaluationResult, e) -> str:
+def _family_tables(result: EvaluationResult, e, default_method: str) -> str:
     methods = list(result.table2)
     t1 = markdown_table(["Methods"] + [f"p={p:g}m" for p in e.distances],
                         [[LABELS[m]] + [f"{result.table1[m][p]:.3f}" for p in e.distances] for m in result.table1])  # fmt: skip
@@ -184,8 +205,31 @@ def _family_tables(result: EvaluationResult, e) -> str:
     t2 = markdown_table(
         ["Methods"] + columns, [[LABELS[m]] + [f"{result.table2[m][c]:.3f}" for c in columns] for m in methods]
     )
-    return (f"**Table I** F1max on simulated 00 (HDL-64, every {e.frame_step}th scan) with different p\n\n{t1}\n\n"
-            f"**Table II** F1max at p = 3 m\n\n{t2}\n")  # fmt: skip
+    claims = claims_table(result, default_method)
+    return (f"**Table I** F1max on simulated 00 ({e.sensors[0]}, every {e.frame_step}th scan) with different p\n\n"
+            f"{t1}\n\n**Table II** F1max at p = 3 m\n\n{t2}\n" + (f"\n{claims}\n" if claims else ""))  # fmt: skip
+
+
+PAPER_LOCNET_OVER_FAST_HISTOGRAM = 1.28  # the paper's Table II: LocNet's F1max over Fast Histogram's
+
+
+def claims_table(result: EvaluationResult, default_method: str) -> str:
+    """Per column of Table II: the paper's LocNet over Fast Histogram (the paper's claim: at least 1.28x) and the
+    default fingerprint's F1max minus Scan Context's (the one to beat), for the methods the run has."""
+    t2 = result.table2
+    columns = list(next(iter(t2.values()))) if t2 else []
+    rows = []
+    if "locnet" in t2 and "fast-histogram" in t2:
+        ratios = [
+            f"{t2['locnet'][c] / t2['fast-histogram'][c]:.2f}x" if t2["fast-histogram"][c] else "-" for c in columns
+        ]
+        rows.append([f"LocNet / Fast Histogram (paper: >= {PAPER_LOCNET_OVER_FAST_HISTOGRAM:g}x)"] + ratios)
+    if default_method in t2 and "scan-context" in t2 and default_method != "scan-context":
+        rows.append([f"default ({LABELS[default_method]}) - Scan Context"]
+                    + [f"{t2[default_method][c] - t2['scan-context'][c]:+.3f}" for c in columns])  # fmt: skip
+    if not rows:
+        return ""
+    return "**Claims** per column of Table II\n\n" + markdown_table(["Claim"] + columns, rows)
 
 
 def gap_table(results: dict[str, EvaluationResult], training: str = "town", held_out: str = "heldout") -> str:
@@ -253,7 +297,7 @@ def write_outputs(results: dict[str, EvaluationResult], config, out: Path, secon
     tables, sections = [], []
     for world, result in results.items():
         heading = f"## {FAMILY_TITLES.get(world, world)}"
-        family_tables = _family_tables(result, e)
+        family_tables = _family_tables(result, e, config.map.fingerprint_method)
         tables.append(f"{heading}\n\n{family_tables}")
         paths[f"pr_{world}"] = _plot_pr(result, out / f"pr_curves_{world}.png", world)
         fig4 = ""

@@ -50,6 +50,57 @@ def test_out_of_range_distances_and_low_points_are_dropped():
     assert not image.any()
 
 
+def sensor_rings(elevations_deg, radius: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
+    """One circle per ring at the ring's elevation, ring k with 1000 + 200 k points (its own bucket)."""
+    rings = [circle(radius, 1000 + 200 * k, z=radius * np.tan(np.radians(e))) for k, e in enumerate(elevations_deg)]
+    return np.vstack(rings), np.repeat(np.arange(len(rings)), [len(r) for r in rings])
+
+
+def test_elevation_rows_place_each_ring_at_its_angle():
+    # 8 rows of 5 deg from +15 to -25 deg; rings at +12.5 (row 0), -2.5 (row 3) and -12.5 deg (row 5).
+    config = RepresentationConfig(rings=8, ring_rows="elevation", elevation_fill_deg=0.0)
+    points, ring = sensor_rings([12.5, -2.5, -12.5])
+    image = ring_histograms(points, ring, config)
+    by_beam = ring_histograms(points, ring, RepresentationConfig(rings=8))
+    np.testing.assert_array_equal(image[[0, 3, 5]], by_beam[[0, 1, 2]])  # the rings' own histograms, moved
+    assert not image[[1, 2, 4, 6, 7]].any()  # no ring there, none within 0 deg to fill from
+    # Rings of one row are pooled: each keeps its share of the row's points.
+    pooled = ring_histograms(*sensor_rings([12.0, 13.0]), config)
+    assert pooled[0].sum() == pytest.approx(1.0) and not pooled[1:].any()
+    assert pooled[0][pooled[0] > 0] == pytest.approx([1200 / 2200, 1000 / 2200])  # denser ring: shorter chords
+
+
+def test_elevation_rows_fill_gaps_from_the_nearest_ring_and_keep_every_ring():
+    # A VLP-16-like fan at 2 deg steps on 0.625 deg rows: no row between its rings stays empty.
+    vlp16 = np.linspace(15.0, -15.0, 16)
+    config = RepresentationConfig(ring_rows="elevation")  # 64 rows, +15 to -25 deg, fill within 1.5 deg
+    image = ring_histograms(*sensor_rings(vlp16), config)
+    filled = np.flatnonzero(image.sum(axis=1) > 0)
+    centres = 15.0 - (filled + 0.5) * 0.625
+    assert filled[0] == 0 and np.all(np.diff(filled) == 1)  # contiguous from the top
+    assert centres[-1] == pytest.approx(-15.0 - 1.5, abs=0.625)  # down to the lowest ring's fill
+    # Ring ids beyond the image's N rows still count when rows are elevations (an OS1-128 has 128).
+    points, ring = sensor_rings([-5.0])
+    rows = ring_histograms(points, ring + 100, config).sum(axis=1)
+    assert rows.max() == pytest.approx(1.0) and rows[int((15.0 + 5.0) / 0.625)] == pytest.approx(1.0)
+    assert not ring_histograms(points, ring + 100, RepresentationConfig()).any()  # by beam, ring 100 is dropped
+
+
+def test_elevation_rows_are_yaw_invariant():
+    points, ring = sensor_rings(np.linspace(2.0, -24.0, 20))
+    turn = np.radians(37.0)
+    rotation = np.array([[np.cos(turn), -np.sin(turn), 0], [np.sin(turn), np.cos(turn), 0], [0, 0, 1]])
+    config = RepresentationConfig(ring_rows="elevation")
+    np.testing.assert_allclose(
+        ring_histograms(points @ rotation.T, ring, config), ring_histograms(points, ring, config), atol=2e-3
+    )
+
+
+def test_elevation_span_is_checked():
+    with pytest.raises(ValueError, match="elevation_top_deg"):
+        RepresentationConfig(elevation_top_deg=-30.0)
+
+
 def test_point_order_does_not_matter():
     rng = np.random.default_rng(0)
     points = np.vstack([circle(8.0 + k, 700) + rng.normal(0, 0.01, (700, 3)) for k in range(3)])

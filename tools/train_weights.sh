@@ -3,7 +3,8 @@
 # trained the way LocNet++ is (tools/train_locnetpp.sh): on its domain-randomized drives of the training family
 # (procedural worlds 31-38, never the evaluation routes or the held-out family; HDL-64, VLP-16 and OS1-128, later
 # sessions with changes and lateral offsets), one augmented copy of every scan (train.augment) and hard negatives.
-# VLP-16 scans fill rings 0-15 of the 64-row image, so the same network serves every sensor.
+# The image's rows are elevations (representation.ring_rows=elevation): each sensor's rings land on the rows of
+# their angle, so the same network serves every sensor.
 # Usage: tools/train_weights.sh [WORK_DIR [--set KEY=VALUE ...]]   (default /tmp/locnet_dr; ~2 MB per simulated
 # scan, 12 GB in all). Settings after WORK_DIR go to `locnet-slam train` after the recipe's; OUT=PATH writes the
 # weights elsewhere, e.g. the paper's channel counts:
@@ -20,6 +21,6 @@ mkdir -p "$WORK"
 DATA=()
 source tools/training_drives.sh
 OUT="${OUT:-locnet/weights/locnet_weights.pt}"
-"$SLAM" train "${DATA[@]}" --out "$OUT" --set train.hard_negatives=0.5 --set train.augment.copies=1 \
+"$SLAM" train "${DATA[@]}" --out "$OUT" --set representation.ring_rows=elevation --set train.hard_negatives=0.5 --set train.augment.copies=1 \
   --set train.max_positives=11000 --set train.epochs=6 --set train.threads=2 "$@"   # writes the .yaml beside it too
 rm -f "${OUT%.pt}.resume.pt"   # optimizer state for --resume: not shipped

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from locnet.baselines import scan_context as sc
-from locnet.evaluate import within_drive_curves
+from locnet.evaluate import fingerprints_of, within_drive_curves
 from locnet.inference import FUSION, SpectrumFusion, load_fingerprinter
 from locnet.metrics import candidate_pairs, euclidean_pair_distances
 from slam.config import load_config
@@ -43,9 +43,7 @@ def scales(network, data: dict[str, dict], harmonics: int, window: float) -> tup
         i, j = candidate_pairs(d["stamps"], np.zeros(len(d["stamps"]), int), window)
         keep = rng.choice(len(i), min(SCALE_PAIRS, len(i)), replace=False)
         i, j = i[keep], j[keep]
-        fingerprint.append(
-            euclidean_pair_distances(network.batch_representations(d["locnet"], d["scan-context"]), i, j)
-        )
+        fingerprint.append(euclidean_pair_distances(fingerprints_of(network, "locnet++", d), i, j))
         spectrum.append(euclidean_pair_distances(sc.azimuth_spectrum(d["scan-context"], harmonics), i, j))
     return float(np.median(np.concatenate(fingerprint))), float(np.median(np.concatenate(spectrum)))
 

@@ -48,6 +48,10 @@ representation:
   d_max: 0.41
   z_min: -3.0
   rings: 64
+  ring_rows: elevation
+  elevation_top_deg: 15.0
+  elevation_bottom_deg: -25.0
+  elevation_fill_deg: 1.5
 model:
   method: locnet
   fingerprint_dim: 20
@@ -107,6 +111,7 @@ verification:
   heading_slack_deg: 15.0
   heading_drift_deg_per_m: 0.02
   max_loop_offset: 10.0
+  max_deskew_error_deg: 3.5
   stability_shift: 1.5
   stability_yaw_deg: 10.0
   stability_tolerance: 0.2
@@ -148,7 +153,7 @@ changes:
   dilate: 1
 map:
   map_voxel: 0.5
-  fingerprint_method: locnet++
+  fingerprint_method: locnet++rerank
   weights: null
 reloc:
   particles: 2000
@@ -219,11 +224,15 @@ eval:
   methods:
   - locnet++
   - locnet++sc
+  - locnet++rerank
   - locnet
   - fast-histogram
   - scan-context
   - spin-image
   - esf
+  sensors:
+  - hdl64
+  - vlp16
   cross_session_sensor: vlp16
   localization_p: 3.0
   worlds:

@@ -48,6 +48,10 @@ representation:
   d_max: 0.41
   z_min: -3.0
   rings: 64
+  ring_rows: beam
+  elevation_top_deg: 15.0
+  elevation_bottom_deg: -25.0
+  elevation_fill_deg: 1.5
 model:
   method: locnet
   fingerprint_dim: 20
@@ -149,7 +153,7 @@ changes:
   dilate: 1
 map:
   map_voxel: 0.5
-  fingerprint_method: locnet++
+  fingerprint_method: locnet++rerank
   weights: null
 reloc:
   particles: 2000
@@ -226,6 +230,9 @@ eval:
   - scan-context
   - spin-image
   - esf
+  sensors:
+  - hdl64
+  - vlp16
   cross_session_sensor: vlp16
   localization_p: 3.0
   worlds:
