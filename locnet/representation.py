@@ -20,6 +20,8 @@ from locnet.azimuth import diamond
 from locnet.config import RepresentationConfig
 from locnet.errors import InputError
 
+MAX_RINGS = 32767  # the ring ids are held as int16
+
 
 def ring_histograms(
     points: np.ndarray, ring: np.ndarray | None, config: RepresentationConfig | None = None
@@ -51,9 +53,6 @@ def ring_histograms(
     if by_elevation:
         return _rows_by_elevation(counts, sizes, slopes, config)
     return (counts / np.maximum(sizes, 1)[:, None]).astype(np.float32)
-
-
-MAX_RINGS = 32767  # the ring ids are held as int16
 
 
 def _rows_by_elevation(counts: np.ndarray, sizes: np.ndarray, slopes: np.ndarray, config: RepresentationConfig):
