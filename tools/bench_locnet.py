@@ -50,17 +50,23 @@ def main() -> None:
         raise SystemExit(f"no KITTI scans under {KITTI}")
     rng = np.random.default_rng(0)
     print(f"{len(scans)} real KITTI scans, mean {np.mean([len(p) for p, _ in scans]):.0f} points")
-    ordered = np.mean([best_ms(lambda: ring_histograms(p, r)) for p, r in scans])
-    shuffled = []
-    for p, r in scans:
-        perm = rng.permutation(len(p))
-        shuffled.append(best_ms(lambda: ring_histograms(p[perm], r[perm]), repeat=3))
-    print(f"representation, scan order : {ordered:6.2f} ms/scan (target < 2 ms)")
-    print(f"representation, shuffled   : {np.mean(shuffled):6.2f} ms/scan (ratio {np.mean(shuffled) / ordered:.1f}x)")
-
     torch.set_num_threads(1)
     fingerprinter = load_fingerprinter("locnet", args.weights)
-    images = np.stack([ring_histograms(p, r) for p, r in scans] * 26)[:256]
+    shipped = fingerprinter.representation  # the representation the weights were trained on
+    for rows in ("beam", "elevation"):
+        config = shipped.model_copy(update={"ring_rows": rows})
+        ordered = np.mean([best_ms(lambda: ring_histograms(p, r, config)) for p, r in scans])
+        used = " (the weights')" if rows == shipped.ring_rows else ""
+        print(f"representation, rows by {rows:9s}, scan order: {ordered:6.2f} ms/scan (target < 2 ms){used}")
+        if rows == shipped.ring_rows:
+            shuffled = []
+            for p, r in scans:
+                perm = rng.permutation(len(p))
+                shuffled.append(best_ms(lambda: ring_histograms(p[perm], r[perm], config), repeat=3))
+            print(f"representation, rows by {rows:9s}, shuffled  : {np.mean(shuffled):6.2f} ms/scan "
+                  f"(ratio {np.mean(shuffled) / ordered:.1f}x)")  # fmt: skip
+
+    images = np.stack([fingerprinter.representation_of(p, r) for p, r in scans] * 26)[:256]
     single = best_ms(lambda: fingerprinter.batch_representations(images[:1]), repeat=5)
     batched = best_ms(lambda: fingerprinter.batch_representations(images), repeat=3, number=1) / len(images)
     print(
