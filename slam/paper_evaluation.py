@@ -9,9 +9,9 @@ Protocol (documented choices):
   a differently built world that no training or tuning run touches); the gap between the two is reported. The routes
   keep KITTI's x, y and heading; heights agree at revisits and the sensor sits level on the simulated road
   (``slam.sim.routes``): with KITTI's raw heights and attitude, revisits of 02 and 08 saw different worlds.
-- Table I (the first sensor's 00) / II: exhaustive matching of all scan pairs of one drive except those closer in time than
-  ``eval.exclude_window_s``; a pair is a true match when the poses are within p metres; a pair is predicted a
-  match when D_W <= tau; F1max over all tau. Scan Context uses its own column-shift distance, the other
+- Table I (the first sensor's 00) / II: exhaustive matching of all scan pairs of one drive except those closer
+  in time than ``eval.exclude_window_s``; a pair is a true match when the poses are within p metres; a pair is
+  predicted a match when D_W <= tau; F1max over all tau. Scan Context uses its own column-shift distance, the other
   methods the Euclidean distance of their fingerprints. The learned methods read the cached ring histograms (of
   the representation their weights were trained on) and Scan Context grids, so they need no simulation of their
   own.
@@ -143,6 +143,7 @@ class Evaluation:
         e = self.eval
         three = 3.0
         result = EvaluationResult({}, {}, {}, {}, {})
+        distances = sorted(set(e.distances) | {three})
         for sensor in e.sensors:
             for sequence in e.sequences:
                 column = within_drive_column(sequence, sensor, e)
@@ -150,7 +151,6 @@ class Evaluation:
                                   on_scan=on_stage(f"simulate {world} kitti{sequence} {sensor} s0"))  # fmt: skip
                 result.scans[column] = len(data["stamps"])
                 for method, fp in self.fingerprinters.items():
-                    distances = sorted(set(e.distances) | {three})
                     curves = within_drive_curves(fp, method, data, distances, e.exclude_window_s)
                     if sequence == "00" and sensor == e.sensors[0]:
                         result.table1[method] = {p: curves[p].f1max for p in e.distances}
