@@ -7,9 +7,6 @@ order is lost (or interleaved, like HDL-32E PCDs) are split by clustering the el
 from __future__ import annotations
 
 import numpy as np
-from scipy.cluster.vq import kmeans2
-from scipy.ndimage import gaussian_filter1d
-from scipy.signal import find_peaks
 
 _MAX_RINGS = 256
 # A ring from the azimuth wraps must hold at least this share of the median ring's points; shorter
@@ -85,6 +82,12 @@ def _median_per_ring(values: np.ndarray, ring: np.ndarray, n_rings: int) -> np.n
 
 def _rings_from_elevation_clusters(points: np.ndarray, expected_rings: int | None) -> np.ndarray:
     """Rings as clusters of elevation: histogram peaks refined by 1-D k-means."""
+    # Imported here: scipy.signal alone added 0.6 s to every command's start-up, and only scans that lost
+    # their firing order come this way.
+    from scipy.cluster.vq import kmeans2
+    from scipy.ndimage import gaussian_filter1d
+    from scipy.signal import find_peaks
+
     el = np.degrees(elevation(points))
     if np.ptp(el) < _HIST_BIN_DEG:
         return np.zeros(len(el), dtype=np.int64)
