@@ -40,6 +40,12 @@ after a code change). The load average next to each row says how busy the shared
     .venv/bin/python tools/bench_mapping.py --world heldout --systems locnet-slam kiss-slam
     .venv/bin/python tools/bench_mapping.py --world heldout --sensor hdl64-5hz --systems locnet-slam kiss-slam
     .venv/bin/python tools/bench_mapping.py --world heldout --whole --routes kitti00 --systems locnet-slam
+    .venv/bin/python tools/bench_mapping.py --every 4 --systems locnet-slam odometry-only kiss-slam kiss-slam-no-times
+
+``--every N`` keeps every Nth frame of each log, as a log with dropped frames (2.5 Hz from the 10 Hz sensor at 4;
+each sweep still spans 0.1 s). KISS-ICP's deskew then spreads the motion since the previous frame, N sweeps of it,
+over one sweep, so its peers also run without per-point times (``kiss-icp-no-times``, ``kiss-slam-no-times``: deskew
+off), and the criteria compare with KISS-SLAM's better row.
 """
 
 from __future__ import annotations
@@ -50,6 +56,8 @@ import os
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 from slam.benchmarks.harness import (
     FAMILIES,
@@ -73,6 +81,7 @@ from slam.benchmarks.harness import (
 )
 from slam.benchmarks.peers import PEERS, installed_versions
 from slam.config import load_config
+from slam.datasets.base import SubsetLog
 from slam.fingerprints import load_fingerprinter
 from slam.mapping import MappingPipeline
 from slam.sim.routes import load_route
@@ -90,12 +99,18 @@ SEGMENTS = {
     "kitti02": "3300:4640",
 }
 SYSTEMS = ("locnet-slam", "odometry-only", "kiss-icp", "kiss-slam", "map-closures")
+# The peers fed no per-point times (so their deskew is off): on a log with dropped frames (``--every``) KISS-ICP's
+# deskew spreads the motion since the previous frame, several sweeps of it, over one sweep. Tables list these rows
+# only where they were run.
+NO_TIMES = {"kiss-icp-no-times": "kiss-icp", "kiss-slam-no-times": "kiss-slam"}
 NAMES = {
     "locnet-slam": "locnet-slam (ours)",
     "odometry-only": "locnet-slam odometry alone (slam.odometry: KISS-ICP + deskew to the stamp)",
     "kiss-icp": "KISS-ICP (its pipeline, defaults)",
     "kiss-slam": "KISS-SLAM (its pipeline, defaults)",
     "map-closures": "MapClosures (its pipeline, defaults)",
+    "kiss-icp-no-times": "KISS-ICP (its pipeline, defaults), no per-point times",
+    "kiss-slam-no-times": "KISS-SLAM (its pipeline, defaults), no per-point times",
 }
 OWN_INPUT = {"loader": "locnet-slam's loader (.bin as written)", "deskew": "slam.odometry, per-point times"}
 
@@ -123,8 +138,8 @@ def stretches_closed(truth, loops, period: float) -> list[int]:
     return [sum(closed), len(closed)]
 
 
-def run_system(system: str, log, config, fingerprinter, sensor: SensorProfile) -> dict:
-    """One system on the log: the figures of one table row (JSON-serialisable)."""
+def run_system(system: str, log, config, fingerprinter, period: float) -> dict:
+    """One system on the log (frames ``period`` s apart): the figures of one table row (JSON-serialisable)."""
     read_into_page_cache(log.path)
     load, cpu = os.getloadavg()[0], time.process_time()
     truth, row = log.gt_poses, dict(OWN_INPUT)
@@ -133,13 +148,13 @@ def run_system(system: str, log, config, fingerprinter, sensor: SensorProfile) -
         loops = mapping_loops(result)
         poses, hz = result.poses, result.hz
         row |= {"loops": len(loops), "true": count_true_loops(truth, loops), "loop_errors": loop_errors(truth, loops)}
-        row |= {"method": fingerprinter.method, "revisits_closed": stretches_closed(truth, loops, sensor.period)}
+        row |= {"method": fingerprinter.method, "revisits_closed": stretches_closed(truth, loops, period)}
     elif system == "odometry-only":
         run, rss = peak_rss(odometry_only, log, config)
         poses, hz = run.poses, run.hz
         row |= {"loops": None, "true": None}
     else:
-        peer, rss = peak_rss(PEERS[system], log)
+        peer, rss = peak_rss(PEERS[system], log) if system in PEERS else peak_rss(PEERS[NO_TIMES[system]], log, False)
         if isinstance(peer, str):
             return {"error": peer}
         poses, hz, truth = peer.poses, peer.hz, peer.truth
@@ -148,7 +163,7 @@ def run_system(system: str, log, config, fingerprinter, sensor: SensorProfile) -
         if peer.loops is not None:
             row |= {
                 "loop_errors": loop_errors(truth, peer.loops),
-                "revisits_closed": stretches_closed(truth, peer.loops, sensor.period),
+                "revisits_closed": stretches_closed(truth, peer.loops, period),
             }
     cpu_hz = len(log) / (time.process_time() - cpu)
     ate, drift = trajectory_figures(truth, poses)
@@ -183,7 +198,15 @@ def _stretches(revisits) -> str:
     return ", ".join(f"{a}-{b}" for a, b in revisits) or "none"
 
 
-def markdown(rows: dict, routes: list[str], world: str, sensor: SensorProfile, frames: dict[str, str]) -> str:
+def markdown(
+    rows: dict, routes: list[str], world: str, sensor: SensorProfile, frames: dict[str, str], every: int = 1
+) -> str:
+    dropped = (
+        f" Then only every {every}th frame of that log is kept, as a log with dropped frames: "
+        f"{every * sensor.period:g} s between frames, each sweep still spanning {sensor.period:g} s."
+        if every > 1
+        else ""
+    )
     lines = [
         f"# Mapping side by side (simulated scans on real trajectories, {FAMILIES[world]} world family)",
         "",
@@ -204,7 +227,7 @@ def markdown(rows: dict, routes: list[str], world: str, sensor: SensorProfile, f
         f"stretch: frames within {REVISIT_RADIUS:g} m of where the drive was more than {REVISIT_SECONDS:g} s "
         f"earlier, at least {REVISIT_MIN_LENGTH:g} m long, split where the drive leaves for more than "
         f"{REVISIT_GAP_SECONDS:g} s (ground truth); closed when a true loop ties one of its "
-        "frames to an earlier one.",
+        f"frames to an earlier one.{dropped}",
         "",
         "Commands (each row's is kept with its cached figures): "
         + ", ".join(f"`{c}`" for c in dict.fromkeys(r.get("command", "?") for r in _rows(rows, routes)))
@@ -219,7 +242,7 @@ def markdown(rows: dict, routes: list[str], world: str, sensor: SensorProfile, f
         if info is None:
             lines.append(f"| {route} | {frames[route]} | | not run yet |" + " |" * 12)
             continue
-        for system in SYSTEMS:
+        for system in SYSTEMS + tuple(s for s in NO_TIMES if s in info["systems"]):
             r = info["systems"].get(system)
             name = NAMES[system] + (
                 f", {r.get('method', 'locnet')} fingerprints" if system == "locnet-slam" and r else ""
@@ -262,16 +285,19 @@ def criteria(rows: dict, routes: list[str]) -> list[str]:
     out = []
     for route in routes:
         systems = rows.get(route, {}).get("systems", {})
-        ours, kiss, peer = systems.get("locnet-slam"), systems.get("kiss-icp"), systems.get("kiss-slam")
+        ours, kiss = systems.get("locnet-slam"), systems.get("kiss-icp")
         if not ours or "error" in ours:
             out.append(f"- {route}: not measured yet")
             continue
         checks = []
-        if peer and "error" not in peer:
+        # Against KISS-SLAM's better row where it ran both with and without per-point times.
+        peers = [systems[s] for s in ("kiss-slam", "kiss-slam-no-times") if s in systems and "error" not in systems[s]]
+        if peers:
+            peer = min(peers, key=lambda row: row["ate_m"])
             good = ours["ate_m"] <= 0.5 * peer["ate_m"]
             checks.append(
                 f"ATE {ours['ate_m']:.3f} m {'<=' if good else '>'} half of KISS-SLAM's {peer['ate_m']:.3f} m "
-                f"({'met' if good else 'NOT met'})"
+                f"({peer['deskew']}; {'met' if good else 'NOT met'})"
             )
         false = ours["loops"] - ours["true"]
         checks.append(f"{false} false loops of {ours['loops']} ({'met' if false == 0 else 'NOT met'})")
@@ -304,9 +330,19 @@ def _older(row: dict, log_time: str | None) -> bool:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--routes", nargs="*", default=list(SEGMENTS), choices=list(SEGMENTS))
-    parser.add_argument("--systems", nargs="*", default=list(SYSTEMS), choices=SYSTEMS)
+    parser.add_argument("--systems", nargs="*", default=list(SYSTEMS), choices=SYSTEMS + tuple(NO_TIMES))
     parser.add_argument(
-        "--rerun", nargs="*", default=[], choices=SYSTEMS, help="recompute these systems' cached figures"
+        "--rerun",
+        nargs="*",
+        default=[],
+        choices=SYSTEMS + tuple(NO_TIMES),
+        help="recompute these systems' cached figures",
+    )
+    parser.add_argument(
+        "--every",
+        type=int,
+        default=1,
+        help="keep every Nth frame of each log (dropped frames; 4 with the 10 Hz sensor: 2.5 Hz)",
     )
     parser.add_argument("--sensor", default="hdl64", help="hdl64 (10 Hz) or hdl64-5hz (5 Hz); slam.sim.sensors")
     parser.add_argument(
@@ -327,10 +363,15 @@ def main() -> None:
         "--out", type=Path, help="the Markdown table (default: tools/output/bench_mapping[_WORLD][_SENSOR][_whole].md)"
     )
     args = parser.parse_args()
+    if args.every < 1:
+        parser.error("--every must be at least 1")
     family = "" if args.world == "town" else f"-{args.world}"  # as the logs' folders (harness.log_folder)
     sensor = get_sensor(args.sensor)
     rate = "" if sensor.name == "hdl64" else f"_{sensor.name.replace('-', '_')}"
-    args.out = args.out or OUTPUT / f"bench_mapping{family.replace('-', '_')}{rate}{'_whole' if args.whole else ''}.md"
+    kept = "" if args.every == 1 else f"_every{args.every}"
+    args.out = args.out or OUTPUT / (
+        f"bench_mapping{family.replace('-', '_')}{rate}{'_whole' if args.whole else ''}{kept}.md"
+    )
     frames = {route: segment(route, sensor, args.whole) for route in SEGMENTS}
     command = "tools/bench_mapping.py " + " ".join(sys.argv[1:])
 
@@ -339,15 +380,20 @@ def main() -> None:
     fingerprinter = load_fingerprinter(method, config.map.weights, config)
     RESULTS.mkdir(parents=True, exist_ok=True)
     cached = {
-        route: RESULTS / f"{route}{family}_{args.sensor}_{frames[route].replace(':', '-')}.json" for route in SEGMENTS
+        route: RESULTS / f"{route}{family}_{args.sensor}_{frames[route].replace(':', '-')}{kept}.json"
+        for route in SEGMENTS
     }
     # Every cached route shows in the table, in the documented order.
     rows = {route: json.loads(path.read_text()) for route, path in cached.items() if path.exists()}
     shown = [route for route in SEGMENTS if route in rows or route in args.routes]
     for route in args.routes:
         log = simulated_log(LOGS, route, frames[route], config, sensor=args.sensor, world=args.world)
-        info = rows.setdefault(route, {"frames": f"{len(log)} ({frames[route]})", "systems": {}})
-        info["revisits"] = revisit_stretches(log.gt_poses, period=sensor.period)
+        label = frames[route]
+        if args.every > 1:
+            log, label = SubsetLog(log, np.arange(0, len(log), args.every)), f"{label}, every {args.every}th"
+        period = sensor.period * args.every
+        info = rows.setdefault(route, {"frames": f"{len(log)} ({label})", "systems": {}})
+        info["revisits"] = revisit_stretches(log.gt_poses, period=period)
         folder = log_folder(LOGS, route, frames[route], 0, args.sensor, args.world)
         simulated = (folder / "sim.json").stat().st_mtime
         info["log_time"] = time.strftime("%Y-%m-%d %H:%M", time.localtime(simulated))
@@ -359,11 +405,11 @@ def main() -> None:
             ):
                 continue
             print(f"{route}: {system} ...", flush=True)
-            info["systems"][system] = run_system(system, log, config, fingerprinter, sensor) | {"command": command}
+            info["systems"][system] = run_system(system, log, config, fingerprinter, period) | {"command": command}
             print(f"{route}: {system}: {info['systems'][system]}", flush=True)
             cached[route].write_text(json.dumps(info, indent=1))
-            args.out.write_text(markdown(rows, shown, args.world, sensor, frames))
-    args.out.write_text(markdown(rows, shown, args.world, sensor, frames))
+            args.out.write_text(markdown(rows, shown, args.world, sensor, frames, args.every))
+    args.out.write_text(markdown(rows, shown, args.world, sensor, frames, args.every))
     print(args.out.read_text())
 
 
