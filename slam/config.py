@@ -131,6 +131,12 @@ class OdometryConfig(Section):
         description="an alternative replaces the constant-velocity result when it leaves this much less of the scan "
         "unmatched by KISS-ICP's local map (and no more than max_unmatched_fraction)",
     )
+    rescue_start_speeds: list[float] = Field(
+        [5.0, 10.0, 15.0, 20.0, 25.0, 30.0],
+        description="forward speeds (m/s, along the sensor's x axis) also tried while no frame has yet registered "
+        "well: a log that starts while driving, whose first frames a start from standing still misses by the "
+        "distance driven between them (at 2.5 Hz and 11.5 m/s, 4.6 m: beyond ICP's reach)",
+    )
 
 
 class KeyframeConfig(Section):

@@ -19,7 +19,10 @@ KISS-ICP registers each scan from one initial guess, the constant-velocity one. 
 5 Hz log, dropped frames) the turn rate changes a lot between frames at corner entries and exits, the guess
 misses by several degrees and ICP can stop in a wrong minimum, which then sits in its local map for good.
 ``RegistrationRescue`` checks each result against the previous scan and, when it fits poorly, retries from
-other guesses and keeps the one that fits KISS-ICP's local map best (see there).
+other guesses and keeps the one that fits KISS-ICP's local map best (see there). Until a frame has fitted well, the
+guesses include driving forwards at a few speeds: a log that starts while driving at a low rate (2.5 Hz at 11.5 m/s:
+4.6 m between frames) puts its second frame beyond the reach of a registration from standing still, and KISS-ICP
+would then stay put for good, each next frame again guessed at no motion.
 
 The constant velocity also deskews badly where the turn rate changes fast (corner entries and exits): at 5 Hz a
 town corner's sweep turns up to 18 deg, several degrees unlike the last frame's. After a frame whose registration
@@ -284,6 +287,7 @@ class Odometry:
         self._scan = np.zeros((0, 3))  # the last deskewed, range-cropped scan, sensor frame at mid-sweep ...
         self._stamp_T_reference = np.eye(4)  # ... and that frame in the stamp's
         self._good_motion: tuple[np.ndarray, float] | None = None  # the last well-fitting frame's motion, seconds
+        self._fitted = False  # a frame after the first has fitted the previous scan well
         self._refine_deskew = False  # the last registration turned far from its guess: deskew the next with its own
         self.refined_deskews = 0  # frames deskewed with their own motion
         # The last frame's rotation (deg) between the motion its scan was deskewed with and the motion registration
@@ -351,11 +355,18 @@ class Odometry:
     def _rescue_guesses(self, elapsed: float) -> dict[str, np.ndarray]:
         """Initial guesses besides the constant-velocity one, for a poor registration ``elapsed`` seconds after
         the last frame: no motion (a stop, a spliced log), and the last well-fitting frame's velocity over the
-        real interval (dropped frames, or a poor last frame whose motion the constant-velocity guess repeats)."""
+        real interval (dropped frames, or a poor last frame whose motion the constant-velocity guess repeats);
+        and until a frame fits well after the first (which has nothing to fit), driving forwards at
+        ``odometry.rescue_start_speeds``."""
         guesses = {"no motion": self._icp.last_pose}
         if self._good_motion is not None:
             motion, seconds = self._good_motion
             guesses["last good velocity"] = self._icp.last_pose @ scaled_motion(motion, elapsed / seconds)
+        if not self._fitted:
+            for speed in self.odometry_config.rescue_start_speeds:
+                forward = np.eye(4)
+                forward[0, 3] = speed * elapsed
+                guesses[f"forward {speed:g} m/s"] = self._icp.last_pose @ forward
         return guesses
 
     def _registered(self, stamp: float, elapsed: float) -> None:
@@ -371,6 +382,7 @@ class Odometry:
             )  # fmt: skip
         if registration.unmatched <= self.odometry_config.rescue_unmatched_fraction:
             self._good_motion = (self._icp.last_delta, elapsed)
+            self._fitted = self._fitted or bool(self._stamps)  # the first frame is always "well fitting"
         registration.remember(self._icp.last_downsampled, self._icp.last_pose)
 
     @property

@@ -66,6 +66,19 @@ def test_a_fast_turn_at_a_low_rate_is_rescued(town_corner):
     assert all(stamps[0] <= r.stamp <= stamps[-1] for r in rescues), (rescues, stamps)
 
 
+def test_a_log_that_starts_while_driving_at_a_low_rate_is_picked_up(town_corner):
+    # Every 4th frame of the straight before the corner (2.5 Hz at ~10 m/s: 4 m between frames), no start-up: a
+    # first registration from standing still misses by those 4 m, beyond ICP's reach, and the odometry stays put.
+    log = SubsetLog(open_drive_log(town_corner, load_config().data), np.arange(0, 30, 4))
+    truth = inv(log.gt_poses[0]) @ log.gt_poses[-1]
+    stuck, _, _, _ = run_odometry(log, rescue=True, rescue_start_speeds=[])
+    assert pose_error(truth, stuck.poses[-1])[0] > 10.0 and stuck.rescues == []
+    odometry, poses, _, _ = run_odometry(log, rescue=True)
+    assert pose_error(truth, poses[-1])[0] < 1.0
+    assert [r.guess for r in odometry.rescues] == ["forward 5 m/s"]  # once: then its motion carries on
+    assert odometry.rescues[0].stamp == log[1].stamp
+
+
 def test_good_frames_are_registered_once_and_as_without_the_rescue(town_corner):
     log = open_drive_log(town_corner, load_config().data)  # 10 Hz, the corner included: every frame is good
     # (the corner's frames get their deskew refined, one registration more each: not what this test counts)
