@@ -114,8 +114,10 @@ class OdometryConfig(Section):
     # Rescue: a registration that fits the previous scan poorly is retried from other initial guesses (no motion,
     # the last good velocity over the real frame interval, yaw steps around the constant-velocity guess).
     rescue: bool = Field(True, description="retry poorly fitting registrations from other initial guesses")
+    # 0.25 chosen on the training town at 2.5 Hz (every 4th frame): 0.20-0.275 all mend its corners, 0.30 and 0.35
+    # do not; at 10 and 5 Hz the training logs never come near it (docs/benchmarks.md).
     rescue_unmatched_fraction: float = Field(
-        0.35,
+        0.25,
         gt=0.0,
         le=1.0,
         description="retry when more of the scan than this lands farther than match_distance from the previous scan "
