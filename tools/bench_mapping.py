@@ -198,11 +198,15 @@ def _stretches(revisits) -> str:
     return ", ".join(f"{a}-{b}" for a, b in revisits) or "none"
 
 
+def _ordinal(n: int) -> str:
+    return f"{n}{'th' if 10 <= n % 100 <= 20 else {1: 'st', 2: 'nd', 3: 'rd'}.get(n % 10, 'th')}"
+
+
 def markdown(
     rows: dict, routes: list[str], world: str, sensor: SensorProfile, frames: dict[str, str], every: int = 1
 ) -> str:
     dropped = (
-        f" Then only every {every}th frame of that log is kept, as a log with dropped frames: "
+        f" Then only every {_ordinal(every)} frame of that log is kept, as a log with dropped frames: "
         f"{every * sensor.period:g} s between frames, each sweep still spanning {sensor.period:g} s."
         if every > 1
         else ""
@@ -390,7 +394,7 @@ def main() -> None:
         log = simulated_log(LOGS, route, frames[route], config, sensor=args.sensor, world=args.world)
         label = frames[route]
         if args.every > 1:
-            log, label = SubsetLog(log, np.arange(0, len(log), args.every)), f"{label}, every {args.every}th"
+            log, label = SubsetLog(log, np.arange(0, len(log), args.every)), f"{label}, every {_ordinal(args.every)}"
         period = sensor.period * args.every
         info = rows.setdefault(route, {"frames": f"{len(log)} ({label})", "systems": {}})
         info["revisits"] = revisit_stretches(log.gt_poses, period=period)
