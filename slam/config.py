@@ -235,6 +235,27 @@ class GraphConfig(Section):
     )
 
 
+class StartRepairConfig(Section):
+    """The drive's first frames registered again at the end of mapping (``slam.start_repair``)."""
+
+    seconds: float = Field(
+        0.0,
+        ge=0.0,
+        description="frames within this many seconds of the first are registered again (0: off, the default; at 4 it "
+        "mended the slid start of the training family's KITTI 00 stretch, 0.259 -> 0.051 m, but made its 06 stretch "
+        "at 5 Hz worse, 0.101 -> 0.113 m, see docs/benchmarks.md)",
+    )
+    target_after: float = Field(
+        2.0, ge=0.0, description="... against the submaps of the keyframes from this many seconds after each frame"
+    )
+    target_span: float = Field(6.0, gt=0.0, description="... to this many seconds after that")
+    max_correspondence: float = Field(1.0, gt=0.0, description="ICP correspondence distance (m)")
+    icp_iterations: int = Field(50, ge=1, description="ICP iterations at most")
+    min_fitness: float = Field(
+        0.5, ge=0.0, le=1.0, description="a frame takes the pose found when this share of its scan has a match"
+    )
+
+
 class QualityConfig(Section):
     """Map quality without ground truth (``slam.map_quality``), computed after the final optimization."""
 
@@ -450,6 +471,7 @@ class PipelineConfig(Section):
     loops: LoopConfig = LoopConfig()
     verification: VerificationConfig = VerificationConfig()
     graph: GraphConfig = GraphConfig()
+    start_repair: StartRepairConfig = StartRepairConfig()
     quality: QualityConfig = QualityConfig()
     changes: ChangesConfig = ChangesConfig()
     map: MapConfig = MapConfig()

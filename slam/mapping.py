@@ -39,6 +39,7 @@ from slam.odometry import Odometry, OdometryStart, register_start
 from slam.odometry_health import OdometryHealth
 from slam.pose_graph import PoseGraph
 from slam.sim.truth import first_pose, ground_truth_in_map_frame
+from slam.start_repair import reanchored, repaired_start
 from slam.threads import frame_loop_threads
 from slam.types import DataError, Fingerprinter, Frame, Keyframe, LoopClosure, inv, transform_points
 from slam.verification import LoopVerifier
@@ -104,6 +105,9 @@ class Mapper:
         self.timings: dict[str, float] = defaultdict(float)
         self.last_keyframe: Keyframe | None = None
         self.last_closures: list[LoopClosure] = []
+        self.start_scans: dict[int, np.ndarray] = {}  # the first seconds' scans by frame index (start repair)
+        self.start_repairs = 0  # start frames that took a re-registered pose
+        self._first_stamp: float | None = None
         self._started = time.perf_counter()
 
     @property
@@ -152,6 +156,8 @@ class Mapper:
         if not self.keyframes:
             raise DataError("no usable frame to map")
         self._add_verdicts(verdicts, self.frames - 1)
+        with self.timed("start repair"):
+            self._repair_start()
         with self.timed("batch optimization"):
             for keyframe, pose in zip(self.keyframes, self.graph.optimize()):
                 keyframe.pose = pose
@@ -177,6 +183,27 @@ class Mapper:
             quality=quality,
         )
 
+    def _repair_start(self) -> None:
+        """The first seconds' frames registered again against the keyframes after them (``slam.start_repair``):
+        the odometry chain and the graph's keyframes take their poses, re-expressed so that the first frame stays."""
+        keyframe_frames = [keyframe.frame_index for keyframe in self.keyframes]
+        old = np.stack(self.odometry_poses)
+        repaired = repaired_start(
+            self.start_scans, np.array(self.stamps), old, self.keyframes, old[keyframe_frames],
+            self.config.start_repair,
+        )  # fmt: skip
+        if not repaired:
+            return
+        odometry, correction = reanchored(old, repaired, min(self.start_scans))
+        # Each keyframe starts from its current estimate, moved as its odometry pose moved.
+        estimate = self.graph.poses()
+        initial = correction @ estimate @ inv(old[keyframe_frames]) @ inv(correction) @ odometry[keyframe_frames]
+        self.graph.replace_odometry(odometry[keyframe_frames], initial)
+        self.odometry_poses = list(odometry)
+        for keyframe, pose in zip(self.keyframes, odometry[keyframe_frames]):
+            keyframe.pose = pose.copy()
+        self.start_repairs = len(repaired)
+
     def _assess(self, keyframe_poses: np.ndarray, keyframe_frames: np.ndarray) -> MapQuality | None:
         """The map's quality without ground truth, from the optimized keyframes."""
         return assess_map(
@@ -198,6 +225,10 @@ class Mapper:
             self.travelled += float(np.linalg.norm(pose[:3, 3] - self.odometry_poses[-1][:3, 3]))
         self.odometry_poses.append(pose)
         self.stamps.append(frame.stamp)
+        if self._first_stamp is None:
+            self._first_stamp = frame.stamp
+        seconds = self.config.start_repair.seconds
+        keep_scan = seconds > 0 and frame.stamp - self._first_stamp <= seconds
         with self.timed("submaps"):
             # Voxelized once, uncropped: the submaps crop it, the health check uses all of it. At the default
             # voxel sizes KISS-ICP has voxelized it already, for its own map.
@@ -211,6 +242,8 @@ class Mapper:
                 keyframe = self.keyframes[number]
                 keyframe.submap, keyframe.normals = submap, self.verifier.normals(submap).astype(np.float16)
                 keyframe.deskew_error_deg = deskew_error
+        if keep_scan:
+            self.start_scans[len(self.odometry_poses) - 1] = scan
         return pose, scan
 
     def _new_keyframe(self, index: int, frame: Frame, pose: np.ndarray) -> Keyframe:

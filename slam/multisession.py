@@ -309,6 +309,10 @@ class ExtendingMapper(Mapper):
         )  # fmt: skip
         self.joined: JoinedMap | None = None
 
+    def _repair_start(self) -> None:
+        """None: the linker placed the drive by its odometry poses as they were, and a later drive's start is tied
+        to the map by its inter-session loops."""
+
     def _propose_loops(self, keyframe: Keyframe) -> None:
         super()._propose_loops(keyframe)
         with self.timed("inter-session loops"):

@@ -157,12 +157,19 @@ class PoseGraph:
         metres, radians = pose_error(match_T_query, inv(poses[match]) @ poses[query])
         return metres, float(np.degrees(radians))
 
-    def _rebuild(self) -> None:
-        """The same keyframes and loops (less any dropped), from the current estimate."""
-        estimate, odometry, chain_starts, loops = self.estimate, self._odometry_poses, self._chain_starts, self._loops
+    def replace_odometry(self, odometry_poses: np.ndarray, initial: np.ndarray) -> None:
+        """The same keyframes and loops on another odometry chain (a repaired start), from ``initial`` (K,4,4)."""
+        self._rebuild(list(odometry_poses), initial)
+
+    def _rebuild(self, odometry: list[np.ndarray] | None = None, initial: np.ndarray | None = None) -> None:
+        """The same keyframes and loops (less any dropped), on ``odometry`` (default: the same chain), from
+        ``initial`` (default: the current estimate)."""
+        odometry = self._odometry_poses if odometry is None else odometry
+        initial = self.poses() if initial is None else initial
+        chain_starts, loops = self._chain_starts, self._loops
         self._clear()
-        for i, (pose, new_chain) in enumerate(zip(odometry, chain_starts)):
-            self.add_keyframe(pose, initial=estimate.atPose3(X(i)).matrix(), new_chain=new_chain)
+        for pose, guess, new_chain in zip(odometry, initial, chain_starts):
+            self.add_keyframe(pose, initial=guess, new_chain=new_chain)
         for loop in loops:
             self._add_loop_factor(*loop)
         self._loops = loops
