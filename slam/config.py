@@ -238,12 +238,9 @@ class GraphConfig(Section):
 class StartRepairConfig(Section):
     """The drive's first frames registered again at the end of mapping (``slam.start_repair``)."""
 
+    # 4 s against keyframes 2-8 s later, and the 0.15 m gate: chosen on the training family (docs/benchmarks.md).
     seconds: float = Field(
-        0.0,
-        ge=0.0,
-        description="frames within this many seconds of the first are registered again (0: off, the default; at 4 it "
-        "mended the slid start of the training family's KITTI 00 stretch, 0.259 -> 0.051 m, but made its 06 stretch "
-        "at 5 Hz worse, 0.101 -> 0.113 m, see docs/benchmarks.md)",
+        4.0, ge=0.0, description="frames within this many seconds of the first are registered again (0: off)"
     )
     target_after: float = Field(
         2.0, ge=0.0, description="... against the submaps of the keyframes from this many seconds after each frame"
@@ -253,6 +250,11 @@ class StartRepairConfig(Section):
     icp_iterations: int = Field(50, ge=1, description="ICP iterations at most")
     min_fitness: float = Field(
         0.5, ge=0.0, le=1.0, description="a frame takes the pose found when this share of its scan has a match"
+    )
+    min_median_shift: float = Field(
+        0.15,
+        ge=0.0,
+        description="... and only when the start's frames moved by more than this from their odometry poses, median (m)",
     )
 
 

@@ -6,7 +6,9 @@ odometry keeps that offset between the first frames and the rest for good: 3.6 m
 training family's KITTI 00 stretch, most of its map's ATE. A few seconds later the keyframes' submaps cover the
 place where the drive started, so at the end of mapping each of the first frames' scans (deskewed, as the
 odometry registered it) is registered once against the submaps of the keyframes a few seconds after it (Open3D
-point-to-plane ICP, from its odometry pose), and a frame that fits takes the pose found (``repaired_start``).
+point-to-plane ICP, from its odometry pose), and a frame that fits takes the pose found (``repaired_start``), if
+the start moved at all: where it had not slid, the registration's own error would only replace good odometry poses
+with rougher ones.
 The drive's first frame stays where it was: where its pose changed, every pose moves with it (``reanchored``).
 """
 
@@ -28,7 +30,8 @@ def repaired_start(
     keyframe_poses: np.ndarray,
     config: StartRepairConfig,
 ) -> dict[int, np.ndarray]:
-    """Frame index -> its pose registered against the later keyframes, for the start frames that fit.
+    """Frame index -> its pose registered against the later keyframes, for the start frames that fit; none when
+    their median shift from the odometry is within ``config.min_median_shift`` (the start had not slid).
 
     ``scans``: the start frames' scans (sensor frame at the stamp) by frame index; ``stamps``, ``poses``: every
     frame's stamp and odometry pose; ``keyframe_poses``: the keyframes' poses in the same frame."""
@@ -51,7 +54,8 @@ def repaired_start(
         )
         if registration.fitness >= config.min_fitness:
             repaired[index] = keyframe_poses[reference] @ registration.transformation
-    return repaired
+    shifts = [np.linalg.norm((inv(poses[index]) @ pose)[:3, 3]) for index, pose in repaired.items()]
+    return repaired if shifts and np.median(shifts) > config.min_median_shift else {}
 
 
 def _submaps(keyframes: list[Keyframe], poses: np.ndarray, window: np.ndarray, reference: int):

@@ -51,3 +51,16 @@ def test_a_start_that_slid_is_put_back_where_the_drive_later_saw_it(tmp_path, sh
     assert repairs[0.0] == 0 and repairs[4.0] >= 30  # frames within 4 s at 10 Hz: 41
     assert errors[0.0] > 2.0, errors  # without the repair the start lies metres off the rest
     assert errors[4.0] < 0.5, errors
+
+
+@pytest.mark.slow
+def test_a_start_that_did_not_slide_is_left_alone(tmp_path, shared_file):
+    # KITTI 06 starts at ~12 m/s between buildings: the odometry's start is right, and registering it again would
+    # only swap its poses for ones with the registration's own error (the 0.15 m median-shift gate).
+    shared_file("kitti/poses/06.txt")
+    log_path = simulate_drive("kitti06", "hdl64", 0, tmp_path / "log", FrameRange.parse("0:120"), progress=False)
+    config = load_config()
+    assert config.start_repair.seconds > 0  # on by default
+    pipeline = MappingPipeline(open_drive_log(log_path, config.data), config, load_fingerprinter("fast-histogram"))
+    pipeline.run()
+    assert pipeline.mapper.start_repairs == 0
