@@ -238,9 +238,12 @@ class GraphConfig(Section):
 class StartRepairConfig(Section):
     """The drive's first frames registered again at the end of mapping (``slam.start_repair``)."""
 
-    # 4 s against keyframes 2-8 s later, and the 0.15 m gate: chosen on the training family (docs/benchmarks.md).
+    # 4 s against keyframes 2-8 s later and the 0.15 m gate: chosen on the training family (docs/benchmarks.md).
     seconds: float = Field(
-        4.0, ge=0.0, description="frames within this many seconds of the first are registered again (0: off)"
+        0.0,
+        ge=0.0,
+        description="frames within this many seconds of the first are registered again (0: off, the default for now; "
+        "4 is the setting chosen, see docs/benchmarks.md)",
     )
     target_after: float = Field(
         2.0, ge=0.0, description="... against the submaps of the keyframes from this many seconds after each frame"

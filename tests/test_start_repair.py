@@ -59,8 +59,7 @@ def test_a_start_that_did_not_slide_is_left_alone(tmp_path, shared_file):
     # only swap its poses for ones with the registration's own error (the 0.15 m median-shift gate).
     shared_file("kitti/poses/06.txt")
     log_path = simulate_drive("kitti06", "hdl64", 0, tmp_path / "log", FrameRange.parse("0:120"), progress=False)
-    config = load_config()
-    assert config.start_repair.seconds > 0  # on by default
+    config = load_config(overrides={"start_repair.seconds": 4.0})
     pipeline = MappingPipeline(open_drive_log(log_path, config.data), config, load_fingerprinter("fast-histogram"))
     pipeline.run()
     assert pipeline.mapper.start_repairs == 0
