@@ -36,14 +36,17 @@ def repaired_start(
     ``scans``: the start frames' scans (sensor frame at the stamp) by frame index; ``stamps``, ``poses``: every
     frame's stamp and odometry pose; ``keyframe_poses``: the keyframes' poses in the same frame."""
     keyframe_stamps = np.array([keyframe.stamp for keyframe in keyframes])
-    repaired = {}
+    repaired, targets = {}, {}  # targets: one cloud per window of keyframes, which consecutive frames share
     for index, scan in scans.items():
         after = stamps[index] + config.target_after
         window = np.flatnonzero((keyframe_stamps >= after) & (keyframe_stamps <= after + config.target_span))
         if not len(window) or not len(scan):
             continue
         reference = window[0]
-        target = _submaps(keyframes, keyframe_poses, window, reference)
+        key = (int(window[0]), int(window[-1]))
+        if key not in targets:
+            targets[key] = _submaps(keyframes, keyframe_poses, window, reference)
+        target = targets[key]
         registration = o3d.pipelines.registration.registration_icp(
             point_cloud(scan),
             target,
